@@ -1,0 +1,5 @@
+import sys
+
+from modpkm_cnc.cli import main
+
+sys.exit(main())

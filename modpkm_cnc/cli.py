@@ -1,0 +1,60 @@
+"""Command-line entry point ``modpkm-cnc``.
+
+Each pipeline stage contributes its subcommands through an ``add_commands(subparsers)`` function in
+its own ``commands`` module, so this file only dispatches. Every :class:`ModpkmError` ends the
+program with its message on stderr and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from modpkm_cnc.errors import ModpkmError
+
+# Stages in pipeline order; a stage whose commands module does not exist yet is skipped.
+_STAGES = (
+    "modpkm_cnc.kinematics.commands",
+    "modpkm_cnc.interpreter.commands",
+    "modpkm_cnc.path.commands",
+    "modpkm_cnc.planning.commands",
+    "modpkm_cnc.output.commands",
+    "modpkm_cnc.service.commands",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="modpkm-cnc",
+        description="CNC postprocessor for modular parallel kinematic machines (Chablat & Wenger).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in _STAGES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        module.add_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ModpkmError as exc:
+        print(f"modpkm-cnc: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("modpkm-cnc: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
