@@ -62,3 +62,7 @@ class PlanningError(ModpkmError):
         self.file, self.line = file, line
         where = f"{file}:{line}: " if file and line else ""
         super().__init__(f"{where}{message}")
+
+
+class Cancelled(ModpkmError):
+    """The job was cancelled by its caller before it finished; nothing was written."""
