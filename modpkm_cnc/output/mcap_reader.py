@@ -1,0 +1,112 @@
+"""Read back what :mod:`modpkm_cnc.output.mcap_writer` wrote (tests, replay, verification)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from modpkm_cnc.errors import ModpkmError
+from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
+
+
+@dataclass(frozen=True)
+class JointBatch:
+    """One message of the joint stream: ``t`` (n,) s; ``q``/``qd``/``qdd`` (n, joints)."""
+
+    first_index: int
+    joint_names: tuple[str, ...]
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+@dataclass(frozen=True)
+class JointStream:
+    """The whole joint stream of a file, concatenated."""
+
+    joint_names: tuple[str, ...]
+    servo_rate: float  # Hz
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+def _decode(data: bytes) -> JointBatch:
+    msg = json.loads(data)
+    n, names = int(msg["count"]), tuple(msg["joint_names"])
+
+    def arr(key: str, shape: tuple[int, ...]) -> np.ndarray:
+        return np.frombuffer(base64.b64decode(msg[key]), dtype="<f8").reshape(shape)
+
+    nj = len(names)
+    return JointBatch(int(msg["first_index"]), names, arr("t", (n,)), arr("q", (n, nj)),
+                      arr("qd", (n, nj)), arr("qdd", (n, nj)))
+
+
+def iter_joint_batches(
+    path: str | os.PathLike, *, start: float | None = None, end: float | None = None
+) -> Iterator[JointBatch]:
+    """Batches in time order; ``start``/``end`` (s) select the messages whose first sample is in
+    [start, end) through the chunk index (a batch may begin before ``start`` by up to its length)."""
+    kwargs = {}
+    if start is not None:
+        kwargs["starting_at"] = max(0, round(start * 1e9))
+    if end is not None:
+        kwargs["ending_before"] = max(0, round(end * 1e9))
+    try:
+        with open(path, "rb") as f:
+            for _schema, _channel, message in make_reader(f).iter_messages(topics=[JOINT_TOPIC], **kwargs):
+                yield _decode(message.data)
+    except (OSError, McapError, ValueError, KeyError) as exc:
+        raise ModpkmError(f"{path}: not a readable modpkm-cnc joint stream: {exc}") from exc
+
+
+def read_joint_stream(path: str | os.PathLike) -> JointStream:
+    """Every sample of the file's joint stream as arrays."""
+    batches = list(iter_joint_batches(path))
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except (OSError, McapError) as exc:
+        raise ModpkmError(f"{path}: not a readable MCAP file: {exc}") from exc
+    channels = [c for c in (summary.channels.values() if summary else ()) if c.topic == JOINT_TOPIC]
+    if not channels:
+        raise ModpkmError(f"{path}: no {JOINT_TOPIC} channel")
+    meta = channels[0].metadata
+    names = tuple(json.loads(meta["joint_names"]))
+    nj = len(names)
+
+    def cat(key: str, shape: tuple[int, ...]) -> np.ndarray:
+        parts = [getattr(b, key) for b in batches]
+        return np.concatenate(parts) if parts else np.empty(shape)
+
+    return JointStream(names, float(meta["servo_rate_hz"]), cat("t", (0,)), cat("q", (0, nj)),
+                       cat("qd", (0, nj)), cat("qdd", (0, nj)))
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, object]]:
+    """Metadata records by name, their JSON-encoded values decoded."""
+    try:
+        with open(path, "rb") as f:
+            return {m.name: {k: json.loads(v) for k, v in m.metadata.items()}
+                    for m in make_reader(f).iter_metadata()}
+    except (OSError, McapError, ValueError) as exc:
+        raise ModpkmError(f"{path}: not a readable MCAP file: {exc}") from exc
+
+
+def read_attachments(path: str | os.PathLike) -> dict[str, tuple[str, bytes]]:
+    """Attachments by name: (media type, data)."""
+    try:
+        with open(path, "rb") as f:
+            return {a.name: (a.media_type, bytes(a.data)) for a in make_reader(f).iter_attachments()}
+    except (OSError, McapError) as exc:
+        raise ModpkmError(f"{path}: not a readable MCAP file: {exc}") from exc

@@ -1,0 +1,178 @@
+"""Write a job's full-rate joint stream to MCAP, atomically.
+
+Layout (documented in ``docs/post.md``):
+
+- channel ``/joint_stream``, message encoding ``json``, schema ``modpkm.JointStreamBatch``
+  (``jsonschema``, :data:`JOINT_BATCH_SCHEMA`): one message per at most ``batch_size`` consecutive servo
+  samples. The arrays travel as base64 of raw little-endian float64 (``t``: count values in s since the
+  start of the job; ``q``/``qd``/``qdd``: count × joints values, row-major, in joint units, per s, per s²),
+  so that any MCAP or JSON tool decodes a message while the file stays about as small as raw binary.
+  Each message's log time is its first sample's time in ns.
+- metadata ``modpkm.job`` (program, machine, options, versions) written first and ``modpkm.summary``
+  written last, every value JSON-encoded; attachments: the machine file and the G-code program, verbatim.
+
+Nothing appears at ``path`` until :meth:`JointStreamWriter.close` succeeds: the file is written next to
+it under a temporary name and moved into place with :func:`os.replace`; on any failure the temporary
+file is removed and a pre-existing ``path`` is left untouched.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+from mcap.writer import Writer
+
+from modpkm_cnc.errors import ModpkmError
+
+JOINT_TOPIC = "/joint_stream"
+JOINT_SCHEMA_NAME = "modpkm.JointStreamBatch"
+JOB_METADATA = "modpkm.job"
+SUMMARY_METADATA = "modpkm.summary"
+PROFILE = "modpkm-cnc"
+BATCH_SIZE = 1000
+
+_F8 = {"type": "string", "contentEncoding": "base64"}
+
+JOINT_BATCH_SCHEMA: dict = {
+    "title": JOINT_SCHEMA_NAME,
+    "description": (
+        "Consecutive servo-rate samples of every actuator. Arrays are base64 of little-endian float64; "
+        "q, qd and qdd are row-major count x len(joint_names)."
+    ),
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "title": "time",
+            "description": "time of the first sample since the start of the job",
+            "properties": {"sec": {"type": "integer", "minimum": 0},
+                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+        },
+        "first_index": {"type": "integer", "minimum": 0, "description": "index of the first sample"},
+        "count": {"type": "integer", "minimum": 1, "description": "number of samples in this batch"},
+        "joint_names": {"type": "array", "items": {"type": "string"}},
+        "t": {**_F8, "description": "count sample times, s since the start of the job"},
+        "q": {**_F8, "description": "joint positions, mm (prismatic) or deg (revolute)"},
+        "qd": {**_F8, "description": "joint velocities, per s"},
+        "qdd": {**_F8, "description": "joint accelerations, per s^2"},
+    },
+    "required": ["timestamp", "first_index", "count", "joint_names", "t", "q", "qd", "qdd"],
+}
+
+
+def _b64(a: np.ndarray) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
+
+
+def _strings(d: Mapping[str, object]) -> dict[str, str]:
+    """MCAP metadata values are strings: every value is stored JSON-encoded (so a round trip is exact)."""
+    return {str(k): json.dumps(v) for k, v in d.items()}
+
+
+class JointStreamWriter:
+    """Context manager writing one job to ``path`` (see the module docstring for the layout).
+
+    ``joint_names`` fixes the column order of every batch; ``servo_rate`` (Hz) is recorded on the
+    channel. Use ``with JointStreamWriter(...) as w: w.write(t, q, qd, qdd); w.finish(summary)``;
+    leaving the block without :meth:`finish` (or by an exception) discards everything.
+    """
+
+    def __init__(
+        self, path: str | os.PathLike, joint_names: Sequence[str], servo_rate: float, *,
+        job: Mapping[str, object] | None = None, batch_size: int = BATCH_SIZE,
+    ) -> None:
+        self.path = Path(path)
+        self.joint_names = list(joint_names)
+        self.batch_size = int(batch_size)
+        self.samples = 0
+        self._finished = False
+        folder = self.path.parent if str(self.path.parent) else Path(".")
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=folder)
+        except OSError as exc:
+            raise ModpkmError(f"{self.path}: cannot write here: {exc.strerror or exc}") from exc
+        self._tmp = Path(tmp)
+        self._file = os.fdopen(fd, "wb")
+        self._writer = Writer(self._file)
+        self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
+        schema = self._writer.register_schema(
+            JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
+        )
+        self._channel = self._writer.register_channel(
+            JOINT_TOPIC, "json", schema,
+            metadata={"joint_names": json.dumps(self.joint_names), "servo_rate_hz": repr(float(servo_rate))},
+        )
+        if job is not None:
+            self._writer.add_metadata(JOB_METADATA, _strings(job))
+
+    def __enter__(self) -> JointStreamWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if not self._finished:
+            self.abort()
+
+    def attach(self, name: str, data: bytes | str, media_type: str = "text/plain") -> None:
+        """Embed a file verbatim (the machine file, the program)."""
+        raw = data.encode() if isinstance(data, str) else data
+        now = time.time_ns()
+        self._writer.add_attachment(create_time=now, log_time=0, name=name, media_type=media_type, data=raw)
+
+    def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Append consecutive samples: ``t`` (n,) in s, ``q``/``qd``/``qdd`` (n, joints)."""
+        nj = len(self.joint_names)
+        n = len(t)
+        for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
+            if np.shape(a) != (n, nj):
+                raise ValueError(f"{name} has shape {np.shape(a)}, expected {(n, nj)}")
+        for i in range(0, n, self.batch_size):
+            sl = slice(i, i + self.batch_size)
+            ns = round(float(t[i]) * 1e9)
+            msg = {
+                "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
+                "first_index": self.samples,
+                "count": len(t[sl]),
+                "joint_names": self.joint_names,
+                "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl]),
+            }
+            self._writer.add_message(self._channel, ns, json.dumps(msg).encode(), ns, self.samples)
+            self.samples += len(t[sl])
+
+    def finish(self, summary: Mapping[str, object] | None = None) -> Path:
+        """Write ``summary`` as metadata, close the file and move it into place; returns the path."""
+        try:
+            if summary is not None:
+                self._writer.add_metadata(SUMMARY_METADATA, _strings(summary))
+            self._writer.finish()
+            self._file.close()
+            os.replace(self._tmp, self.path)
+        except OSError as exc:
+            self.abort()
+            raise ModpkmError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
+        except BaseException:
+            self.abort()
+            raise
+        self._finished = True
+        return self.path
+
+    def abort(self) -> None:
+        """Discard the temporary file; ``path`` is left as it was."""
+        self._finished = True
+        self._file.close()
+        self._tmp.unlink(missing_ok=True)
+
+
+def _version() -> str:
+    from modpkm_cnc import __version__
+
+    return __version__
