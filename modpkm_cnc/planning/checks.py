@@ -1,0 +1,174 @@
+"""Dense checks along a run: poses before planning, limits between gridpoints, sampled output after.
+
+Everything is vectorised over points; failures raise :class:`PlanningError` naming the G-code file and
+line (``run.line_at``), the actuator or index, the value and the bound.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from modpkm_cnc.errors import KinematicsError, PlanningError
+from modpkm_cnc.planning.joint_path import JointSpace
+
+
+def piece_breaks(run) -> np.ndarray:
+    """Piece boundaries of ``run`` including 0 and its length, strictly increasing (mm)."""
+    length = float(run.length)
+    b = np.asarray(getattr(run, "breaks", ()), dtype=float)
+    b = np.unique(np.clip(np.concatenate([[0.0], b, [length]]), 0.0, length))
+    keep = np.concatenate([[True], np.diff(b) > 1e-9 * max(length, 1.0)])
+    b = b[keep]
+    b[-1] = length
+    return b
+
+
+def subdivide(breaks: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Points splitting piece k = [breaks[k], breaks[k+1]] into ``counts[k]`` equal parts; all breaks kept."""
+    counts = np.maximum(np.asarray(counts, dtype=np.int64), 1)
+    start = np.repeat(breaks[:-1], counts)
+    step = np.repeat(np.diff(breaks) / counts, counts)
+    k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return np.concatenate([start + k * step, breaks[-1:]])
+
+
+def dense_parameters(run, step: float) -> np.ndarray:
+    """Path parameters every <= ``step`` mm and at every piece break."""
+    b = piece_breaks(run)
+    return subdivide(b, np.ceil(np.diff(b) / step))
+
+
+def _line(run, s: float) -> int:
+    try:
+        return int(run.line_at(float(s)))
+    except Exception:  # a run without line information still gets a useful message
+        return 0
+
+
+def fail(run, file: str, s: float, message: str) -> PlanningError:
+    return PlanningError(f"{message} (at s = {s:.3f} mm of the run)", file=file, line=_line(run, s))
+
+
+def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 100_000) -> None:
+    """Every pose every <= ``step`` mm reachable, inside the strokes and the conditioning bounds.
+
+    Delegates to ``machine.check`` (reach, stroke, psi/kappa, singularity margins) in chunks.
+    """
+    s_all = dense_parameters(space.run, step)
+    for k in range(0, s_all.size, chunk):
+        s = s_all[k:k + chunk]
+        try:
+            space.machine.check(space.poses(s))
+        except KinematicsError as exc:
+            where = s[min(max(int(exc.index), 0), s.size - 1)]
+            unit = f" {exc.unit}" if exc.unit else ""
+            raise fail(space.run, file, where, f"{type(exc).__name__}: {exc.what} = {exc.value:.6g}{unit}, "
+                       f"bound {exc.bound:.6g}{unit}: {exc}") from exc
+
+
+def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
+    """Joint tangent q'(s) continuous across every interior piece break (relative jump <= ``tol``).
+
+    TOPP-RA crosses an unblended corner at full speed (an infinite acceleration), so a run must not
+    contain one: the tool path stage blends corners or ends the run there.
+    """
+    b = piece_breaks(space.run)[1:-1]
+    if b.size == 0:
+        return
+    eps = 1e-7 * max(space.length, 1.0)
+    _, before, _ = space.derivatives(b - eps)
+    _, after, _ = space.derivatives(b + eps)
+    scale = np.maximum(np.abs(before).max(axis=1), np.abs(after).max(axis=1))
+    jump = np.abs(after - before).max(axis=1) / np.where(scale > 0, scale, 1.0)
+    bad = np.flatnonzero(jump > tol)
+    if bad.size:
+        k = bad[0]
+        raise fail(space.run, file, b[k], f"corner not blended: joint tangent jumps by {jump[k]:.3g} "
+                   f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
+
+
+def stage_ratios(
+    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
+    amax: np.ndarray, points: int = 3,
+) -> np.ndarray:
+    """Worst |q̇|/vmax or |q̈|/amax per stage (N,) at ``points`` interior points of each stage.
+
+    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i.
+    """
+    n = s.size - 1
+    f = np.arange(1, points + 1) / (points + 1)
+    ds = np.diff(s)
+    sp = (s[:-1, None] + ds[:, None] * f).ravel()
+    x = np.maximum((sd[:-1, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
+    u = np.repeat(sdd, points)
+    _, dq, ddq = space.derivatives(sp)
+    vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
+    acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
+    return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+
+
+@dataclass
+class SampleReport:
+    """Running maxima over sampled blocks (units: joint units per s, s², s³; ratios to the true limits)."""
+
+    joint_names: tuple[str, ...]
+    vmax: np.ndarray          # machine limits (without the margin)
+    amax: np.ndarray
+    samples: int = 0
+    max_vel: np.ndarray = field(default=None)
+    max_acc: np.ndarray = field(default=None)
+    max_jerk: np.ndarray = field(default=None)
+    max_feed_ratio: float = 0.0   # sampled ṡ / programmed cap (x override)
+    max_tip_speed: float = 0.0    # mm/s, X Y Z of the tool tip
+
+    def __post_init__(self) -> None:
+        nj = len(self.joint_names)
+        for name in ("max_vel", "max_acc", "max_jerk"):
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros(nj))
+
+    @property
+    def vel_ratio(self) -> float:
+        return float(np.max(self.max_vel / self.vmax))
+
+    @property
+    def acc_ratio(self) -> float:
+        return float(np.max(self.max_acc / self.amax))
+
+
+def check_block(
+    report: SampleReport, run, file: str, s: np.ndarray, sd: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+    dt: float, feed_cap: np.ndarray | None = None, tip_speed: np.ndarray | None = None,
+    tol: float = 1e-6, prev_acc: np.ndarray | None = None,
+) -> None:
+    """Check one block of samples against the true machine limits, update ``report``; raise on violation.
+
+    ``dq``/``ddq`` (n, nj) are sampled joint velocity and acceleration; jerk is their finite difference
+    (``prev_acc`` is the last acceleration of the previous block, to difference across blocks).
+    """
+    if s.size == 0:
+        return
+    report.samples += s.size
+    for what, values, limit in (("velocity", dq, report.vmax), ("acceleration", ddq, report.amax)):
+        ratio = np.abs(values) / limit
+        k, j = np.unravel_index(np.argmax(ratio), ratio.shape)
+        if ratio[k, j] > 1 + tol:
+            raise fail(run, file, s[k], f"actuator {report.joint_names[j]} {what} {values[k, j]:.6g} "
+                       f"exceeds its limit {limit[j]:.6g} in the sampled trajectory")
+    report.max_vel = np.maximum(report.max_vel, np.abs(dq).max(axis=0))
+    report.max_acc = np.maximum(report.max_acc, np.abs(ddq).max(axis=0))
+    acc = ddq if prev_acc is None else np.vstack([prev_acc[None], ddq])
+    if acc.shape[0] > 1:
+        report.max_jerk = np.maximum(report.max_jerk, (np.abs(np.diff(acc, axis=0)) / dt).max(axis=0))
+    if feed_cap is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(np.isfinite(feed_cap), sd / feed_cap, 0.0)
+        k = int(np.argmax(ratio))
+        if ratio[k] > 1 + tol:
+            raise fail(run, file, s[k], f"path speed {sd[k]:.6g} mm/s exceeds the programmed feed "
+                       f"{feed_cap[k]:.6g} mm/s")
+        report.max_feed_ratio = max(report.max_feed_ratio, float(ratio[k]))
+    if tip_speed is not None:
+        report.max_tip_speed = max(report.max_tip_speed, float(np.max(tip_speed)))

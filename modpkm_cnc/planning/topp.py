@@ -1,0 +1,196 @@
+"""One TOPP-RA solve on a stretch of a run, and the plan it produces.
+
+Units: s in mm of tool path (the run's parameter), ṡ in mm/s, s̈ in mm/s², joints in mm (or deg) and
+their rates per s / s². Inside toppra both the path parameter and time are rescaled
+(sigma = (s - s0) / Ls, tau = t / Ts) so that sigma, dsigma/dtau and its square stay of order one.
+
+Between gridpoints the model is exact constant path acceleration: ṡ² is affine in s on each stage. We
+never use toppra's spline output, and we run our own forward pass (see :class:`_ExactTOPPRA`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from toppra.algorithm import TOPPRA
+from toppra.algorithm.algorithm import ParameterizationReturnCode
+from toppra.constraint import DiscretizationType, LinearConstraint
+from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
+
+from modpkm_cnc.planning.joint_path import JointPath, JointSpace
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Planner settings (mm, s, rad; ``margin`` and ``feed_override`` are fractions)."""
+
+    margin: float = 0.02          # actuator limits are planned at (1 - margin) x the machine values
+    feed_override: float = 1.0    # multiplies the programmed feed cap (not rapids)
+    ds_max: float = 2.0           # longest stage, mm of path
+    dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
+    min_stages_per_piece: int = 1
+    max_stages_per_piece: int = 20_000
+    window_stages: int = 600      # stages committed per window
+    lookahead_factor: float = 1.5  # look-ahead >= this x the braking distance from the window's top speed
+    max_window_stages: int = 20_000
+    check_step: float = 0.5       # pose check spacing before planning, mm
+    check_points_per_stage: int = 3  # interior points per stage of the planner's own limit check
+    max_refinements: int = 8
+    pose_chunk: int = 100_000     # poses per kinematics call in the dense checks
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Time parametrisation of one run, rest to rest.
+
+    ``s`` (N+1,) gridpoints in mm of path, ``sd`` (N+1,) path speed mm/s at them, ``sdd`` (N,) the constant
+    path acceleration mm/s² on each stage, ``t`` (N+1,) seconds from the start of the run. Exact model on
+    stage i: s(t) = s_i + sd_i·tau + sdd_i·tau²/2, tau = t - t_i.
+    """
+
+    space: JointSpace
+    s: np.ndarray
+    sd: np.ndarray
+    sdd: np.ndarray
+    t: np.ndarray
+    vmax: np.ndarray   # planned actuator limits (after the margin), per joint
+    amax: np.ndarray
+    margin: float
+    file: str = ""
+    solves: int = 0    # toppra solves, re-solves included
+    solved_gridpoints: int = 0
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1])
+
+    @property
+    def gridpoints(self) -> int:
+        return int(self.s.size)
+
+
+class ToppFailure(Exception):
+    """toppra gave no parametrisation; ``code`` is its return code (internal, wrapped by the caller)."""
+
+    def __init__(self, code: str) -> None:
+        self.code = code
+        super().__init__(code)
+
+
+class _ActuatorConstraint(LinearConstraint):
+    """|q'u + q''x| <= amax and x <= xcap, from arrays already evaluated at the gridpoints.
+
+    Interpolation scheme (the constraint of stage i also holds at s_{i+1}); ``xcap`` combines the
+    actuator velocity limits and the feed cap (collocation: it is a bound on x at each gridpoint).
+    Rows are divided by their (possibly locally tightened) limit so that F and g are the same at every
+    gridpoint: the seidel wrapper silently returns zero speeds for per-gridpoint F.
+    """
+
+    def __init__(self, dq: np.ndarray, ddq: np.ndarray, amax: np.ndarray, xcap: np.ndarray) -> None:
+        super().__init__()
+        self._a, self._b, self._xcap = dq / amax, ddq / amax, xcap
+        self.set_discretization_type(DiscretizationType.Interpolation)
+        self.identical = True
+
+    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+        n, dof = self._a.shape
+        eye = np.eye(dof)
+        a, b, c, F, g, _, _ = canlinear_colloc_to_interpolate(
+            self._a, self._b, np.zeros_like(self._a), np.vstack([eye, -eye]), np.ones(2 * dof), None, None,
+            gridpoints, identical=True,
+        )
+        # toppra expects (..., ubound, xbound); its converter's argument order is the other way round.
+        return a, b, c, F, g, None, np.column_stack([np.zeros(n), self._xcap])
+
+
+class _ExactTOPPRA(TOPPRA):
+    """TOPPRA whose forward pass keeps x_{i+1} = x_i + 2·Δ_i·u_i exactly.
+
+    toppra 0.6.10 shaves x_{i+1} by 1e-4 relative after each step; recomputing u from the shaved x then
+    over-brakes by about 1e-4·(braking distance)/Δs, i.e. several % on fine grids. We clip into the
+    controllable set instead (a numerical-noise correction) and keep the rest of the algorithm.
+    """
+
+    def forward_pass(self, x_start: float) -> np.ndarray:
+        K = self._problem_data.K
+        deltas = self.solver_wrapper.get_deltas()
+        xs = np.empty(self._N + 1)
+        xs[0] = x_start
+        self.solver_wrapper.setup_solver()
+        i, tries = 0, 0
+        while i < self._N:
+            res = self._forward_step(i, xs[i], K[i + 1])
+            if np.isnan(res[0]):
+                if tries >= 10:
+                    xs[i + 1:] = np.nan
+                    break
+                xs[i] = max(xs[i] - 1e-8, 0.999 * xs[i])
+                tries += 1
+                continue
+            tries = 0
+            xs[i + 1] = min(K[i + 1, 1], max(K[i + 1, 0], xs[i] + 2 * deltas[i] * res[0]))
+            i += 1
+        self.solver_wrapper.close_solver()
+        return xs
+
+    def solve(self, x_start: float, x_end: float) -> np.ndarray:
+        """Squared path speeds at the gridpoints; raises :class:`ToppFailure`."""
+        K = self.compute_controllable_sets(np.sqrt(x_end), np.sqrt(x_end))
+        if np.isnan(K).any():
+            raise ToppFailure(str(ParameterizationReturnCode.FailUncontrollable))
+        self._problem_data.K = K
+        if x_start > K[0, 1]:
+            # The caller keeps the previous window's grid on the overlap, so the start state is
+            # controllable up to rounding; anything bigger is a real failure.
+            if x_start > K[0, 1] * (1 + 1e-6) + 1e-12:
+                raise ToppFailure(f"start speed not controllable ({x_start:.6g} > {K[0, 1]:.6g})")
+            x_start = K[0, 1]
+        xs = self.forward_pass(max(x_start, K[0, 0]))
+        if np.isnan(xs).any():
+            raise ToppFailure(str(ParameterizationReturnCode.ErrForwardPassFail))
+        self._problem_data.return_code = ParameterizationReturnCode.Ok
+        return xs
+
+
+def speed_caps(dq: np.ndarray, vmax: np.ndarray, feed_cap: np.ndarray) -> np.ndarray:
+    """Largest ṡ² (mm²/s²) allowed at each point by the actuator speeds and the feed cap."""
+    with np.errstate(divide="ignore"):
+        joint = np.min(vmax / np.abs(dq), axis=1)
+    return np.minimum(joint, feed_cap) ** 2
+
+
+def solve_stages(
+    space: JointSpace, s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, vmax: np.ndarray,
+    amax: np.ndarray, xcap: np.ndarray, sd_start: float, sd_end: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` to ``sd_end`` (mm/s).
+
+    ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s``; ``amax`` (N+1, nj) or (nj,) the acceleration
+    limit, ``xcap`` (N+1,) the bound on ṡ² from :func:`speed_caps`.
+    """
+    ls = float(s[-1] - s[0])
+    finite = xcap[np.isfinite(xcap)]
+    if finite.size == 0 or finite.max() <= 0:
+        raise ToppFailure("no finite speed bound on this stretch")
+    vref = float(np.sqrt(finite.max()))
+    ts = ls / vref
+    sigma = (s - s[0]) / ls
+    sigma[-1] = 1.0
+    amax = np.broadcast_to(amax, dq.shape)
+    # sigma and tau scaling: dq/dsigma = Ls·dq/ds, limits per tau: a·Ts², x_sigma = ṡ²·(Ts/Ls)².
+    constraint = _ActuatorConstraint(dq * ls, ddq * ls**2, amax * ts**2, np.minimum(xcap / vref**2, 1e8))
+    algo = _ExactTOPPRA([constraint], JointPath(space, s[0], s[-1], ls), gridpoints=sigma,
+                        solver_wrapper="seidel")
+    xs = algo.solve((sd_start / vref) ** 2, (sd_end / vref) ** 2)
+    xs = np.maximum(xs, 0.0)
+    u = np.diff(xs) / (2 * np.diff(sigma))
+    return np.sqrt(xs) * vref, u * ls / ts**2
+
+
+def stage_times(s: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    """Cumulative time (N+1,) of the exact constant-acceleration stages, seconds."""
+    speed_sum = sd[:-1] + sd[1:]
+    if np.any(speed_sum <= 0):
+        raise ToppFailure("the path speed stalls at zero inside a run")
+    return np.concatenate([[0.0], np.cumsum(2 * np.diff(s) / speed_sum)])

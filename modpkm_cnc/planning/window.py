@@ -1,0 +1,178 @@
+"""Plan a whole run: gridpoints, dense pre-checks, then TOPP-RA in windows with look-ahead.
+
+Each window is solved with a guaranteed stop at its end; only its first part is committed and the next
+window starts from the committed speed. The next window reuses the previous window's (possibly refined)
+gridpoints and limits on the overlap, so the committed state is controllable there by construction.
+toppra's memory and time are per window, so a long run costs linear time and bounded solver memory.
+Units: mm of path, s, mm/s, mm/s² (joint units per s, s²).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from modpkm_cnc.errors import PlanningError
+from modpkm_cnc.planning.checks import (
+    check_corners,
+    check_poses,
+    fail,
+    piece_breaks,
+    stage_ratios,
+    subdivide,
+)
+from modpkm_cnc.planning.joint_path import JointSpace
+from modpkm_cnc.planning.topp import (
+    PlanOptions,
+    RunPlan,
+    ToppFailure,
+    solve_stages,
+    speed_caps,
+    stage_times,
+)
+
+
+def feed_caps(run, s: np.ndarray, override: float) -> np.ndarray:
+    """Programmed cap on ṡ (mm/s) at ``s`` times the feed override; inf on rapids."""
+    try:
+        cap = np.broadcast_to(np.asarray(run.speed_limit(s), dtype=float), s.shape)
+    except (TypeError, ValueError):
+        cap = np.array([float(run.speed_limit(float(v))) for v in s])
+    return np.where(np.isfinite(cap), cap * override, np.inf)
+
+
+def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
+    """Gridpoints (mm): every piece break, stages <= ``ds_max`` and <= ``dtheta`` of joint-space turning.
+
+    The turning of a piece is estimated at its midpoint as |q''|/|q'| x length (1/mm x mm).
+    """
+    b = piece_breaks(space.run)
+    length = np.diff(b)
+    counts = np.empty(length.size, dtype=np.int64)
+    for k in range(0, length.size, opts.pose_chunk):
+        sl = slice(k, k + opts.pose_chunk)
+        _, dq, ddq = space.derivatives(0.5 * (b[:-1][sl] + b[1:][sl]))
+        bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
+        n = np.maximum(np.ceil(length[sl] / opts.ds_max), np.ceil(bend * length[sl] / opts.dtheta))
+        counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
+    return subdivide(b, counts)
+
+
+@dataclass
+class _Window:
+    """Gridpoints of the current window with their arrays (all (n,) or (n, nj))."""
+
+    s: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    feed: np.ndarray
+    tight: np.ndarray  # local factor on the limits, 1 unless a refinement tightened it
+
+    def take(self, sl: slice) -> _Window:
+        return _Window(self.s[sl], self.dq[sl], self.ddq[sl], self.feed[sl], self.tight[sl])
+
+    @staticmethod
+    def join(a: _Window | None, b: _Window) -> _Window:
+        if a is None:
+            return b
+        return _Window(*(np.concatenate([x, y]) for x, y in zip(
+            (a.s, a.dq, a.ddq, a.feed, a.tight), (b.s, b.dq, b.ddq, b.feed, b.tight), strict=True)))
+
+
+def _window_arrays(space: JointSpace, s: np.ndarray, override: float) -> _Window:
+    _, dq, ddq = space.derivatives(s)
+    return _Window(s, dq, ddq, feed_caps(space.run, s, override), np.ones(s.size))
+
+
+def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float) -> _Window:
+    mids = _window_arrays(space, 0.5 * (w.s[stages] + w.s[stages + 1]), override)
+    mids.tight = np.minimum(w.tight[stages], w.tight[stages + 1])
+    merged = _Window.join(w, mids)
+    order = np.argsort(merged.s, kind="stable")
+    return merged.take(order)
+
+
+def _braking_distance(w: _Window, vmax: np.ndarray, amax: np.ndarray) -> float:
+    """Rough distance (mm) to stop from the window's top speed at its weakest path deceleration."""
+    xcap = speed_caps(w.dq, vmax, w.feed)
+    with np.errstate(divide="ignore"):
+        decel = np.min(amax / np.abs(w.dq), axis=1)
+    return float(np.max(xcap) / (2 * np.min(decel)))
+
+
+def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = None, file: str = "") -> RunPlan:
+    """Time-optimal rest-to-rest plan of ``run`` on ``machine`` (origin: program zero in M, (naxes,)).
+
+    Checks the poses densely first (fail fast), then plans in windows. Raises :class:`PlanningError`.
+    """
+    opts = options or PlanOptions()
+    space = JointSpace(run, machine, np.asarray(origin, dtype=float))
+    check_poses(space, file, opts.check_step, opts.pose_chunk)
+    check_corners(space, file)
+    return plan_grid(space, run_gridpoints(space, opts), opts, file)
+
+
+def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str = "") -> RunPlan:
+    """Windowed TOPP-RA on the given gridpoints (mm, strictly increasing, from 0 to the run length)."""
+    machine = space.machine
+    vtrue = np.asarray(machine.vmax, dtype=float)
+    atrue = np.asarray(machine.amax, dtype=float)
+    vplan, aplan = vtrue * (1 - opts.margin), atrue * (1 - opts.margin)
+    target = 1 - opts.margin / 2  # the planner's own check keeps half the margin for what it cannot see
+    parts_s, parts_sd, parts_sdd = [], [], []
+    carry: _Window | None = None
+    g, sd0, solves, solved = 0, 0.0, 0, 0
+    while True:
+        extra = opts.window_stages + max(opts.window_stages // 2, 1)
+        while True:
+            stop = min(grid.size, g + extra)
+            w = _Window.join(carry, _window_arrays(space, grid[g:stop], opts.feed_override))
+            last = stop == grid.size
+            reach = w.s[-1] - opts.lookahead_factor * _braking_distance(w, vplan, aplan)
+            c = w.s.size - 1 if last else int(np.searchsorted(w.s, reach, side="right")) - 1
+            if last or c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
+                break
+            extra *= 2
+        c = max(c, 1)
+        s_commit = w.s[c]
+        for attempt in range(opts.max_refinements + 1):
+            try:
+                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, vplan * w.tight[:, None],
+                                       aplan * w.tight[:, None],
+                                       speed_caps(w.dq, vplan * w.tight[:, None], w.feed), sd0)
+            except ToppFailure as exc:
+                raise fail(space.run, file, w.s[0], f"TOPP-RA failed on this stretch: {exc.code}") from exc
+            solves, solved = solves + 1, solved + w.s.size
+            c = int(np.searchsorted(w.s, s_commit))
+            ratios = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], vtrue, atrue,
+                                  opts.check_points_per_stage) / target
+            bad = np.flatnonzero(ratios > 1)
+            if bad.size == 0:
+                break
+            if attempt == opts.max_refinements:
+                k = bad[np.argmax(ratios[bad])]
+                raise fail(space.run, file, w.s[k], f"limits exceeded between gridpoints by "
+                           f"{(ratios[k] * target - 1) * 100:.3g} % after {attempt} refinements")
+            if attempt < opts.max_refinements // 2:
+                w = _insert_midpoints(space, w, bad, opts.feed_override)
+            else:
+                # Grid refinement converges like 1/N; past a few halvings shrink the limits locally.
+                factor = np.clip(1 / ratios[bad], 0.5, 0.99)
+                w.tight[bad] *= factor
+                w.tight[bad + 1] *= factor
+        parts_s.append(w.s[:c])
+        parts_sd.append(sd[:c])
+        parts_sdd.append(sdd[:c])
+        if last and c == w.s.size - 1:
+            break
+        sd0, carry, g = float(sd[c]), w.take(slice(c, None)), stop
+    s = np.concatenate([*parts_s, grid[-1:]])
+    sd = np.concatenate([*parts_sd, [0.0]])
+    sdd = np.concatenate(parts_sdd)
+    try:
+        t = stage_times(s, sd)
+    except ToppFailure as exc:
+        raise PlanningError(str(exc), file=file) from exc
+    return RunPlan(space=space, s=s, sd=sd, sdd=sdd, t=t, vmax=vplan, amax=aplan, margin=opts.margin,
+                   file=file, solves=solves, solved_gridpoints=solved)
