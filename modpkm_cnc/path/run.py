@@ -1,0 +1,119 @@
+"""The two things the tool path stage yields: :class:`Run` (a continuous motion from rest to rest) and
+:class:`Stop` (the machine at rest between two runs)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from modpkm_cnc.path.pieces import CircLin, circlin_eval, quintic_eval
+
+KIND_NAMES = ("line", "arc", "helix", "rotary", "blend")
+LINE, ARC, HELIX, ROTARY, BLEND = range(5)
+
+# When several stops fall on the same point they are merged; the most significant reason is kept.
+STOP_PRIORITY = ("end", "pause", "tool_change", "start", "tool_offset", "spindle", "feed_mode", "dwell",
+                 "exact_stop", "reversal", "corner", "rapid_feed")
+
+
+@dataclass(frozen=True)
+class Stop:
+    """The machine at rest: ``line`` (1-based source line, 0 before the program), ``reason`` (one of
+    ``STOP_PRIORITY``), ``dwell_s`` seconds to wait there; ``reasons`` all merged reasons."""
+
+    line: int
+    reason: str
+    dwell_s: float = 0.0
+    reasons: tuple[str, ...] = ()
+
+    def merged(self, other: Stop) -> Stop:
+        """One stop standing for both (dwells add up, the more significant reason wins)."""
+        first = min((self, other), key=lambda s: STOP_PRIORITY.index(s.reason))
+        reasons = tuple(dict.fromkeys((self.reasons or (self.reason,)) + (other.reasons or (other.reason,))))
+        return Stop(max(self.line, other.line), first.reason, self.dwell_s + other.dwell_s, reasons)
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One continuous motion that starts and ends at rest.
+
+    The path parameter s runs over [0, ``length``]: tool-tip arc length in mm, except on rotary-only
+    pieces (tip standing still) where it is the rotary angle norm in degrees. Poses are rows over
+    ``axes`` (the machine axes): mm for X Y Z, degrees for A B C, in the G53 frame of the program
+    (``tool_offset`` is constant over the run and not applied). Per piece: ``breaks`` (k + 1,) boundaries
+    in s (first 0, last ``length``), ``lines`` source line, ``rapid``, ``kinds`` (line, arc, helix, rotary,
+    blend). ``cap``/``per_tip`` describe the feed cap, see :meth:`speed_limit`.
+    """
+
+    axes: tuple[str, ...]
+    tool_offset: tuple[float, float, float]
+    feed_mode: str
+    breaks: np.ndarray
+    lines: np.ndarray
+    rapid: np.ndarray
+    codes: np.ndarray
+    sub: np.ndarray
+    circlin: CircLin
+    blend_coef: np.ndarray
+    blend_T: np.ndarray
+    cap: np.ndarray
+    per_tip: np.ndarray
+    tip_cols: tuple[int, ...]
+
+    @property
+    def length(self) -> float:
+        return float(self.breaks[-1])
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return tuple(KIND_NAMES[c] for c in self.codes)
+
+    @property
+    def n_pieces(self) -> int:
+        return int(self.codes.size)
+
+    def piece_index(self, s: np.ndarray) -> np.ndarray:
+        """Index of the piece holding each s (n,); s outside [0, length] maps to the end pieces."""
+        s = np.asarray(s, dtype=float)
+        return np.clip(np.searchsorted(self.breaks, s, side="right") - 1, 0, self.codes.size - 1)
+
+    def line_at(self, s: np.ndarray) -> np.ndarray:
+        """Source line (n,) of the piece at each s."""
+        return self.lines[self.piece_index(s)]
+
+    def evaluate(self, s: np.ndarray, order: int = 0) -> np.ndarray:
+        """Pose (n, naxes) at s (n,) for order 0 (mm, deg), d/ds for 1, d²/ds² for 2.
+
+        s is clipped to [0, length].
+        """
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        i = self.piece_index(s)
+        u = s - self.breaks[i]
+        out = np.empty((s.size, len(self.axes)))
+        isb = self.codes[i] == BLEND
+        if (~isb).any():
+            j = self.sub[i[~isb]]
+            out[~isb] = circlin_eval(self.circlin.take(j), u[~isb], order)
+        if isb.any():
+            j = self.sub[i[isb]]
+            out[isb] = quintic_eval(self.blend_coef[j], self.blend_T[j], u[isb], order)
+        return out
+
+    def speed_limit(self, s: np.ndarray) -> np.ndarray:
+        """Largest path speed ds/dt (parameter units per second, n,) the programmed feed allows at s.
+
+        ``inf`` on rapids. Pieces with ``per_tip`` carry a tip feed (mm/s) divided by |d tip/ds|; the
+        others (inverse-time moves, rotary-only moves) a cap directly on ds/dt.
+        """
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        i = self.piece_index(s)
+        cap = self.cap[i].astype(float)
+        pt = self.per_tip[i]
+        if pt.any():
+            tip = self.evaluate(s[pt], 1)[:, list(self.tip_cols)]
+            cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
+        return cap
+
+    def pose_at_end(self) -> np.ndarray:
+        return self.evaluate(np.array([self.length]))[0]
