@@ -1,0 +1,226 @@
+"""Differential tests: our interpreter against LinuxCNC's rs274 on the shared corpus.
+
+One parametrised test per corpus program (ids are the corpus paths), so a failure names the program
+and its first difference (record index, our source line, ours vs rs274). The reference side itself is
+checked first against hand-computed G53 positions and against the traces shipped with LinuxCNC's
+own interp_tests, so that a difference reported below is the interpreter's, not the harness's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import rs274ref as R
+
+CASES = R.corpus_cases()
+PROGRAMS = [c for c in CASES if not c.bad]
+BAD = [c for c in CASES if c.bad]
+
+
+def _params(cases: list[R.Case]) -> list:
+    if not cases:  # corpus absent: one placeholder that skips
+        return [pytest.param(None, id="corpus-absent")]
+    return [pytest.param(c, id=c.id, marks=[pytest.mark.slow] if c.large else []) for c in cases]
+
+
+def _need(case: R.Case | None) -> R.Case:
+    if case is None:
+        pytest.skip("shared G-code corpus ../shared/gcode-corpus is absent")
+    return case
+
+
+# --------------------------------------------------------------------------------------------------
+# The reference harness
+# --------------------------------------------------------------------------------------------------
+
+# Every G53 position below is worked out by hand from the LinuxCNC documentation
+# (machine = rotate(program + G92, R) + G5x), not from rs274's output.
+HAND_PROGRAM = """\
+G21 G90 G17 G94
+G10 L2 P1 X10 Y20 Z0 R90
+G54 G0 X1 Y0 Z5
+G92 X0 Y0
+G1 X1 F100
+G10 L2 P1 R0
+G92.1
+G20
+G0 X1 Y1 Z0
+G1 X2 F10
+G18 G2 X3 Z0 I0.5 K0
+G19 G3 Y2 Z0 J0.5 K0
+G17 G21
+G93 G1 X70 F2
+G94 G1 A90 F30
+T2 M6 G43 H2
+G1 Z-1 F100
+M3 S1000
+M8
+G0 Z2
+M9
+M5
+G4 P1.5
+M2
+"""
+HAND_EXPECTED = [
+    # kind, end (mm/deg), centre, plane, turns, feed (mm/min or deg/min), tool Z offset (mm)
+    ("rapid", (10, 21, 5, 0, 0, 0), None, None, 0, 0, 0),  # (1,0) rotated 90 deg + (10,20)
+    ("feed", (10, 22, 5, 0, 0, 0), None, None, 0, 100, 0),  # G92 shifts by (1,0) before rotating
+    ("rapid", (35.4, 45.4, 0, 0, 0, 0), None, None, 0, 0, 0),  # 1 in + 10 mm
+    ("feed", (60.8, 45.4, 0, 0, 0, 0), None, None, 0, 254, 0),  # F10 in/min
+    ("arc", (86.2, 45.4, 0, 0, 0, 0), (73.5, 0), "XZ", -1, 254, 0),  # G2 in G18: clockwise seen from +Y
+    ("arc", (86.2, 70.8, 0, 0, 0, 0), (58.1, 0), "YZ", 1, 254, 0),
+    ("feed", (80, 70.8, 0, 0, 0, 0), None, None, 0, 12.4, 0),  # G93 F2 over 6.2 mm
+    ("feed", (80, 70.8, 0, 90, 0, 0), None, None, 0, 30, 0),  # rotary only: deg/min
+    ("tool_change", 2),
+    ("feed", (80, 70.8, -1, 90, 0, 0), None, None, 0, 100, 0.2 * 25.4),  # tool 2 of default_tools()
+    ("spindle", 1000),
+    ("coolant", 8),
+    ("rapid", (80, 70.8, 2, 90, 0, 0), None, None, 0, 0, 0.2 * 25.4),
+    ("coolant", 9),
+    ("spindle", 0),
+    ("dwell", 1.5),
+    ("end", 0),
+]
+
+
+@pytest.mark.rs274
+def test_reference_matches_hand_computed_g53_positions(rs274, tmp_path: Path) -> None:
+    program = tmp_path / "hand.ngc"
+    program.write_text(HAND_PROGRAM)
+    run = R.run_rs274(program)
+    assert run.ok, run.error
+    recs = R.parse_trace(run.trace)
+    assert [r.kind for r in recs] == [e[0] for e in HAND_EXPECTED]
+    for rec, exp in zip(recs, HAND_EXPECTED, strict=True):
+        if rec.kind not in R.MOTION:
+            assert rec.value == pytest.approx(exp[1]), rec
+            continue
+        _, end, centre, plane, turns, feed, tool_z = exp
+        assert rec.end == pytest.approx(end, abs=1e-4), rec
+        assert (rec.plane, rec.turns) == (plane, turns) if rec.kind == "arc" else True
+        if centre is not None:
+            assert rec.center == pytest.approx(centre, abs=1e-4), rec
+        if rec.kind != "rapid":
+            assert rec.feed == pytest.approx(feed, rel=1e-6), rec
+        assert rec.tool_offset == pytest.approx((0, 0, tool_z), abs=1e-9), rec
+
+
+@pytest.mark.rs274
+def test_reference_tolerance_covers_print_resolution(rs274, tmp_path: Path) -> None:
+    """A position rs274 rounds to 4 inch decimals must still match its exact value in mm."""
+    program = tmp_path / "round.ngc"
+    program.write_text("G20 G0 X0.123456 Y-1.000049\nM2\n")
+    (rec, _end) = R.parse_trace(R.run_rs274(program).trace)
+    exact = R.Rec("rapid", 1, end=(0.123456 * 25.4, -1.000049 * 25.4, 0, 0, 0, 0))
+    assert R.compare_rec(exact, rec) is None
+    off = R.Rec("rapid", 1, end=(0.123456 * 25.4 + 0.006, -1.000049 * 25.4, 0, 0, 0, 0))
+    assert R.compare_rec(off, rec) == "end"
+
+
+@pytest.mark.corpus
+@pytest.mark.rs274
+def test_reference_g53_moves_land_where_the_program_comments_say(rs274, corpus_dir: Path) -> None:
+    # interp_tests/rotation/g53: G55 rotated 45 deg, then G92; the G53 moves go to machine (1, 1).
+    recs = R.parse_trace((corpus_dir / "interp_tests/rotation/g53/expected").read_text())
+    moves = [r.end[:4] for r in recs if r.kind == "rapid"]
+    root2 = 2**0.5
+    assert moves == [
+        pytest.approx((0, root2, 0, 0), abs=2e-4),  # G55 X1 Y1 rotated by 45 deg
+        pytest.approx((1, 1, 0, 0), abs=2e-4),  # G53 X1 Y1
+        pytest.approx((1, 1 + root2, 0, 0), abs=2e-4),  # G92 shifts X by sqrt(2) before the rotation
+        pytest.approx((1, 1, 0, 0), abs=2e-4),  # G53 X1 Y1
+        pytest.approx((1, 1, 0, 1), abs=2e-4),  # G56 (no rotation) + G92, A1; the last G53 is a null move
+    ]
+
+
+@pytest.mark.corpus
+@pytest.mark.rs274
+@pytest.mark.parametrize("case", _params([c for c in PROGRAMS if c.expected]))
+def test_reference_reproduces_interp_tests_expected(case: R.Case | None, rs274) -> None:
+    """Our rs274 runner (temp dir, tool table, parameters) reproduces LinuxCNC's shipped trace."""
+    case = _need(case)
+    if case.id in R.OUT_OF_SCOPE_BY_NAME:
+        pytest.skip(R.OUT_OF_SCOPE_BY_NAME[case.id])
+    run = R.run_rs274(case.program, case.tools(), append_end=False)
+    expected = R.parse_trace(case.expected.read_text())
+    if not run.ok:
+        pytest.skip(f"rs274 2.9 rejects it: {run.error}")
+    assert R.first_difference(R.parse_trace(run.trace), expected) is None
+
+
+def test_out_of_scope_rules() -> None:
+    assert R.source_out_of_scope("G1 X1\nG41 D1\n") == "cutter radius compensation (G41/G42)"
+    assert R.source_out_of_scope("g 4 2 . 1 d1") is not None  # spaces are insignificant
+    assert R.source_out_of_scope("G5.2 X1 Y1 P1 L3") == "splines / NURBS (G5.x)"
+    assert R.source_out_of_scope("M98 P100 L2") is not None
+    for fine in ("G54 G0 X1", "G59.1", "G43 H5", "(G41 in a comment) G1 X1", "; G76\nG1 X1",
+                 "#<g41_x> = 1", "G17 G90 G94 G40 G49 G80", "G0 X1 M5", "G10 L2 P5 X0"):
+        assert R.source_out_of_scope(fine) is None, fine
+
+
+def test_normalise_spindle_coolant_and_null_moves() -> None:
+    recs = [
+        R.Rec("rapid", 1, end=(1, 0, 0, 0, 0, 0)),
+        R.Rec("rapid", 2, end=(1, 0, 0, 0, 0, 0)),  # zero length: dropped
+        R.Rec("spindle", 3, value=0.0),  # S while stopped: no change
+        R.Rec("spindle", 4, value=1000.0),
+        R.Rec("spindle", 5, value=1000.0),
+        R.Rec("coolant_raw", 6, value=8.0),
+        R.Rec("coolant_raw", 7, value=-7.0),  # rs274's M9 = MIST_OFF + FLOOD_OFF
+        R.Rec("coolant_raw", 8, value=-8.0),
+        R.Rec("coolant", 9, value=8.0),  # ours: M8
+        R.Rec("spindle", 10, value=0.0),  # folded into the end
+        R.Rec("coolant", 11, value=9.0),
+        R.Rec("end", 12),
+    ]
+    out = R.normalise(recs)
+    assert [(r.kind, r.where, r.value) for r in out] == [
+        ("rapid", 1, 0), ("spindle", 4, 1000), ("coolant", 6, 8), ("coolant", 8, 9), ("coolant", 9, 8),
+        ("end", 12, 0)]
+
+
+def test_inverse_time_length_rule() -> None:
+    start = (10.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    half = R.Rec("arc", 1, end=(-10.0, 0.0, 5.0, 0, 0, 0), center=(0.0, 0.0), plane="XY", turns=1)
+    assert R.move_length(start, half) == pytest.approx(((10 * 3.141592653589793) ** 2 + 25) ** 0.5)
+    full = R.Rec("arc", 1, end=start, center=(0.0, 0.0), plane="XY", turns=-2)
+    assert R.move_length(start, full) == pytest.approx(4 * 3.141592653589793 * 10)
+    rotary = R.Rec("feed", 1, end=(10.0, 0, 0, 30.0, 40.0, 0))
+    assert R.move_length(start, rotary) == pytest.approx(50.0)
+
+
+def test_first_difference_names_line_and_values() -> None:
+    ours = [R.Rec("feed", 7, end=(1, 2, 3, 0, 0, 0), feed=100.0)]
+    ref = [R.Rec("feed", 12, end=(1, 2, 3.01, 0, 0, 0), feed=100.0, tol=1e-4)]
+    diff = R.first_difference(ours, ref)
+    assert diff is not None and (diff.index, diff.ours_line, diff.trace_line, diff.what) == (0, 7, 12, "end")
+    assert "3.0000" in str(diff) and "3.0100" in str(diff)
+    assert R.first_difference(ours, ours[:0]).what.startswith("count")
+    assert R.first_difference(ours, [R.Rec("feed", 12, end=(1, 2, 3, 0, 0, 0), feed=100.5)]).what == "feed"
+
+
+# --------------------------------------------------------------------------------------------------
+# The differential tests proper
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.corpus
+@pytest.mark.rs274
+@pytest.mark.parametrize("case", _params(PROGRAMS))
+def test_matches_rs274(case: R.Case | None, rs274, rs274_outcomes: list) -> None:
+    case = _need(case)
+    outcome = R.evaluate(case)
+    rs274_outcomes.append(outcome)
+    if outcome.status == "out_of_scope":
+        pytest.skip(f"out of scope: {outcome.detail}")
+    assert outcome.status == "match", f"{outcome.status}: {outcome.detail}"
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("case", _params(BAD))
+def test_rejects_what_rs274_rejects(case: R.Case | None, rs274_outcomes: list) -> None:
+    case = _need(case)
+    outcome = R.evaluate(case)
+    rs274_outcomes.append(outcome)
+    assert outcome.status == "rejected", f"{outcome.status}: {outcome.detail}"
