@@ -1,0 +1,430 @@
+"""The REST job service: FastAPI application over the job store and the worker pool.
+
+Requests only ever name catalog machines and job ids; files are opened only under the data folder, by
+names the service made itself. CPU-bound work (``post``) runs in worker processes; the API process
+does the quick checks (G-code interpretation before queueing, kinematics batches) in its thread pool.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import fcntl
+import io
+import json
+import logging
+import re
+import secrets
+import threading
+import time
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import numpy as np
+from fastapi import Depends, FastAPI, HTTPException, Query, Request, Security
+from fastapi import Path as PathParam
+from fastapi.concurrency import iterate_in_threadpool, run_in_threadpool
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, StreamingResponse
+from fastapi.security import APIKeyHeader
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+
+from modpkm_cnc import __version__
+from modpkm_cnc.errors import GCodeError, KinematicsError, ModpkmError
+from modpkm_cnc.service.jobs import WorkerConfig, WorkerPool, clean_results, error_info
+from modpkm_cnc.service.models import (
+    MAX_BATCH,
+    FkOut,
+    HealthOut,
+    IkOut,
+    JobId,
+    JobIn,
+    JobOut,
+    JobPage,
+    JointsIn,
+    MachineOut,
+    Name,
+    PosesIn,
+    PostOptionsIn,
+    State,
+)
+from modpkm_cnc.service.pipeline import Pipeline, iter_samples, load_pipeline
+from modpkm_cnc.service.store import TERMINAL, Job, JobStore, QueueFull
+
+log = logging.getLogger("modpkm_cnc.service")
+
+EVENT_POLL = 0.25  # s between store reads of an events stream
+KEEPALIVE = 15.0  # s between SSE comments while nothing changes
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Server configuration (CLI options and ``MODPKM_API_KEY``)."""
+
+    data_dir: Path = Path("modpkm-data")
+    workers: int = 1
+    max_queue: int = 100  # waiting jobs; one more answers 429
+    max_body: int = 16 * 1024 * 1024  # bytes per request body; more answers 413
+    api_key: str | None = None  # required in X-API-Key on every mutating request when set
+    pipeline: str | None = None  # "module:attribute" of a stand-in pipeline; None = the real one
+    max_attempts: int = 3  # runs of a job interrupted by crashes before it fails
+    cancel_grace: float = 10.0  # s a running job has to honour a cancel before its worker is killed
+    checks: int = 2  # G-code checks running at once in the API process
+    poll: float = 0.1  # s between queue polls of an idle worker
+
+
+@dataclass
+class _State:
+    settings: Settings
+    store: JobStore
+    pipeline: Pipeline
+    results: Path
+    pool: WorkerPool | None
+    checks: threading.BoundedSemaphore
+
+
+def _lock(data_dir: Path):
+    """Hold an exclusive lock on the data folder (one server per folder; released by the kernel on kill)."""
+    f = open(data_dir / "server.lock", "w")  # noqa: SIM115 - held for the server's lifetime
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.close()
+        raise ModpkmError(f"{data_dir}: another server is using this data folder") from None
+    return f
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The application; the store, recovery and the workers start with its lifespan."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        data = settings.data_dir
+        (data / "results").mkdir(parents=True, exist_ok=True)
+        lock = _lock(data)
+        store = JobStore(data / "jobs.sqlite3")
+        n = store.recover(settings.max_attempts, reason="the server stopped during the job")
+        if n:
+            log.warning("recovered %d interrupted job(s)", n)
+        clean_results(store, data / "results")
+        pool = None
+        if settings.workers > 0:
+            pool = WorkerPool(store, WorkerConfig(str(store.path), str(data / "results"), settings.pipeline,
+                                                  poll=settings.poll),
+                              settings.workers, max_attempts=settings.max_attempts,
+                              cancel_grace=settings.cancel_grace)
+            pool.start()
+        app.state.s = _State(settings, store, load_pipeline(settings.pipeline), data / "results", pool,
+                             threading.BoundedSemaphore(settings.checks))
+        try:
+            yield
+        finally:
+            if pool is not None:
+                pool.stop()
+            lock.close()
+
+    app = FastAPI(
+        title="modpkm-cnc", version=__version__, lifespan=lifespan, max_body_size=settings.max_body,
+        description="Jobs of the modpkm-cnc postprocessor: G-code + machine -> servo-rate joint setpoints.",
+    )
+    _routes(app)
+    _document_job_body(app)
+    return app
+
+
+def _state(request: Request) -> _State:
+    return request.app.state.s
+
+
+St = Annotated[_State, Depends(_state)]
+_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="set by MODPKM_API_KEY")
+
+
+def require_key(s: St, key: Annotated[str | None, Security(_key_header)]) -> None:
+    """Mutating requests carry the configured API key (compared in constant time)."""
+    expected = s.settings.api_key
+    if expected and not (key and secrets.compare_digest(key.encode(), expected.encode())):
+        raise HTTPException(401, "missing or wrong API key (X-API-Key)",
+                            headers={"WWW-Authenticate": "APIKey"})
+
+
+Mutating = [Depends(require_key)]
+
+
+def _job(s: St, job_id: Annotated[JobId, PathParam()]) -> Job:
+    job = s.store.get(job_id)
+    if job is None:
+        raise HTTPException(404, "no such job")
+    return job
+
+
+def _result(s: St, job: Annotated[Job, Depends(_job)]) -> tuple[Job, Path]:
+    if job.state != "succeeded" or not job.result:
+        raise HTTPException(409, f"the job is {job.state}: there is no result")
+    return job, s.results / job.id / job.result
+
+
+def _catalog(s: _State, name: str) -> None:
+    if name not in s.pipeline.machines():
+        raise HTTPException(404, f"unknown machine {name!r}; GET /machines lists them")
+
+
+def _safe_name(filename: str | None) -> str:
+    """A label from an upload's file name: its last component, reduced to harmless characters."""
+    base = re.split(r"[/\\]", filename or "")[-1]
+    base = re.sub(r"[^A-Za-z0-9_.-]", "_", base).lstrip(".-_")[:64]
+    return base or "program.ngc"
+
+
+async def _read_job(request: Request) -> JobIn:
+    """The job of a JSON body or of a multipart form (``program`` file, ``machine``, ``options`` JSON)."""
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    try:
+        if ctype == "application/json":
+            return JobIn.model_validate_json(await request.body())
+        if ctype == "multipart/form-data":
+            async with request.form(max_files=1, max_fields=4, max_part_size=64 * 1024) as form:
+                upload, name = form.get("program"), form.get("program_name")
+                if isinstance(upload, UploadFile):
+                    raw = await upload.read()
+                    name = name or _safe_name(upload.filename)
+                    try:
+                        text = raw.decode("utf-8")
+                    except UnicodeDecodeError:
+                        text = raw.decode("latin-1")  # old CAM output: comments in Latin-1
+                else:
+                    text = upload
+                options = form.get("options")
+                fields = {"machine": form.get("machine"), "program": text,
+                          "program_name": name or "program.ngc",
+                          "options": PostOptionsIn.model_validate_json(options or "{}")}
+                return JobIn.model_validate({k: v for k, v in fields.items() if v is not None})
+    except ValidationError as exc:
+        raise RequestValidationError(exc.errors(include_url=False)) from None
+    raise HTTPException(415, "send the job as application/json or multipart/form-data")
+
+
+def _check(s: _State, job: JobIn) -> None:
+    """Interpret the program and check its axes against the machine, a few at a time."""
+    with s.checks:
+        s.pipeline.check_program(job.program_name, job.program, job.machine)
+
+
+def _routes(app: FastAPI) -> None:
+    @app.get("/healthz", response_model=HealthOut, tags=["service"])
+    def healthz(s: St) -> HealthOut:
+        return HealthOut(status="ok", workers=s.pool.alive() if s.pool else 0, jobs=s.store.counts())
+
+    @app.get("/machines", response_model=list[MachineOut], tags=["machines"])
+    def machines(s: St) -> list[MachineOut]:
+        return [_machine_out(s, name) for name in s.pipeline.machines()]
+
+    @app.get("/machines/{name}", response_model=MachineOut, tags=["machines"])
+    def machine(s: St, name: Annotated[Name, PathParam()]) -> MachineOut:
+        _catalog(s, name)
+        return _machine_out(s, name)
+
+    @app.post("/jobs", status_code=202, response_model=JobOut, dependencies=Mutating, tags=["jobs"],
+              responses={413: {"description": "body too large"}, 422: {"description": "bad job or G-code"},
+                         429: {"description": "queue full"}})
+    async def submit(request: Request, s: St) -> JSONResponse:
+        """Queue a job; the answer is sent only after the job is committed to the store."""
+        job = await _read_job(request)
+        _catalog(s, job.machine)
+        try:
+            await run_in_threadpool(_check, s, job)
+        except GCodeError as exc:
+            raise HTTPException(422, error_info(exc)) from None
+        except ModpkmError as exc:
+            raise HTTPException(422, error_info(exc)) from None
+        try:
+            stored = await run_in_threadpool(
+                s.store.submit, job.machine, job.program_name, job.program, job.options.model_dump(),
+                s.settings.max_queue)
+        except QueueFull as exc:
+            raise HTTPException(429, str(exc), headers={"Retry-After": "5"}) from None
+        return JSONResponse(JobOut.of(stored).model_dump(mode="json"), status_code=202,
+                            headers={"Location": f"/jobs/{stored.id}"})
+
+    @app.get("/jobs", response_model=JobPage, tags=["jobs"])
+    def jobs(s: St, state: State | None = None, limit: Annotated[int, Query(ge=1, le=200)] = 50,
+             offset: Annotated[int, Query(ge=0, le=10**9)] = 0) -> JobPage:
+        items, total = s.store.page(state=state, limit=limit, offset=offset)
+        return JobPage(items=[JobOut.of(j) for j in items], total=total, limit=limit, offset=offset)
+
+    @app.get("/jobs/{job_id}", response_model=JobOut, tags=["jobs"])
+    def job(job: Annotated[Job, Depends(_job)]) -> JobOut:
+        return JobOut.of(job)
+
+    @app.delete("/jobs/{job_id}", response_model=JobOut, dependencies=Mutating, tags=["jobs"],
+                responses={202: {"description": "cancel requested of a running job"},
+                           409: {"description": "the job has already ended"}})
+    def cancel(s: St, job: Annotated[Job, Depends(_job)]) -> JSONResponse:
+        if job.state in TERMINAL:
+            raise HTTPException(409, f"the job has already ended ({job.state})")
+        after = s.store.request_cancel(job.id)
+        assert after is not None
+        return JSONResponse(JobOut.of(after).model_dump(mode="json"),
+                            status_code=200 if after.state in TERMINAL else 202)
+
+    @app.get("/jobs/{job_id}/result.mcap", tags=["results"], response_class=FileResponse,
+             responses={200: {"content": {"application/octet-stream": {}}},
+                        409: {"description": "no result"}})
+    def result_mcap(result: Annotated[tuple[Job, Path], Depends(_result)]) -> FileResponse:
+        job, path = result
+        return FileResponse(path, media_type="application/octet-stream", filename=f"{job.id}.mcap")
+
+    @app.get("/jobs/{job_id}/result.csv", tags=["results"], response_class=StreamingResponse,
+             responses={200: {"content": {"text/csv": {}}}, 409: {"description": "no result"}})
+    def result_csv(s: St, result: Annotated[tuple[Job, Path], Depends(_result)]) -> StreamingResponse:
+        """The joint stream as CSV: ``t`` (s) and one column per joint (mm or deg), made on demand."""
+        job, path = result
+        names = s.pipeline.machine(job.machine).joint_names
+        return StreamingResponse(_csv(path, names, job.options.get("servo_rate", 1000.0)),
+                                 media_type="text/csv",
+                                 headers={"Content-Disposition": f'attachment; filename="{job.id}.csv"'})
+
+    @app.get("/jobs/{job_id}/result.ngc", tags=["results"], responses={404: {"description": "not available"}})
+    def result_ngc(job: Annotated[Job, Depends(_job)]) -> None:
+        raise HTTPException(404, "not available: the joint-space G-code export is not implemented yet")
+
+    @app.get("/jobs/{job_id}/events", response_class=EventSourceResponse, tags=["jobs"])
+    async def events(s: St, job: Annotated[Job, Depends(_job)]) -> AsyncIterator[ServerSentEvent]:
+        """The job as ``progress`` events whenever it changes, and a last ``end`` event."""
+        last, quiet_since, n = None, time.monotonic(), 0
+        while True:
+            current = await run_in_threadpool(s.store.get, job.id)
+            assert current is not None
+            snapshot = JobOut.of(current).model_dump(mode="json")
+            if snapshot != last:
+                n, last, quiet_since = n + 1, snapshot, time.monotonic()
+                yield ServerSentEvent(data=snapshot, event="end" if current.state in TERMINAL else "progress",
+                                      id=str(n))
+            elif time.monotonic() - quiet_since > KEEPALIVE:
+                quiet_since = time.monotonic()
+                yield ServerSentEvent(comment="keep-alive")
+            if current.state in TERMINAL:
+                return
+            await asyncio.sleep(EVENT_POLL)
+
+    @app.get("/jobs/{job_id}/stream", tags=["results"],
+             responses={200: {"content": {"application/x-ndjson": {}}}, 409: {"description": "no result"}})
+    def stream(
+        s: St, result: Annotated[tuple[Job, Path], Depends(_result)],
+        start: Annotated[int, Query(alias="from", ge=0, le=10**12, description="first sample index")] = 0,
+        pace: Literal["fast", "realtime"] = "fast",
+        block: Annotated[int, Query(ge=1, le=10_000, description="samples per line")] = 100,
+    ) -> StreamingResponse:
+        """The joint setpoints in order as NDJSON: a header line, then ``{"index", "t", "q"}`` lines of
+        ``block`` samples (``t`` s, ``q`` rows in joint order), then ``{"end": true, "count"}``.
+        ``pace=realtime`` sends each line when its first sample is due; ``from`` resumes at a sample."""
+        job, path = result
+        names = s.pipeline.machine(job.machine).joint_names
+        header = {"job": job.id, "machine": job.machine, "joint_names": list(names), "from": start,
+                  "servo_rate": job.options.get("servo_rate", 1000.0)}
+        blocks = _blocks(path, start, header["servo_rate"], block)
+        return StreamingResponse(_ndjson(header, blocks, pace == "realtime"),
+                                 media_type="application/x-ndjson")
+
+    @app.post("/kinematics/ik", response_model=IkOut, dependencies=Mutating, tags=["kinematics"])
+    def ik(s: St, body: PosesIn) -> IkOut:
+        """Joint values of up to ``MAX_BATCH`` tool poses (rows in the machine's axis order, mm/deg)."""
+        info = _machine_info(s, body.machine)
+        poses = _rows(body.poses, len(info.axes), "poses")
+        joints = _kinematics(s.pipeline.inverse, body.machine, poses)
+        return IkOut(machine=body.machine, joint_names=list(info.joint_names), joints=joints.tolist())
+
+    @app.post("/kinematics/fk", response_model=FkOut, dependencies=Mutating, tags=["kinematics"])
+    def fk(s: St, body: JointsIn) -> FkOut:
+        """Tool poses of up to ``MAX_BATCH`` joint configurations (rows in joint order, mm/deg)."""
+        info = _machine_info(s, body.machine)
+        joints = _rows(body.joints, len(info.joint_names), "joints")
+        poses = _kinematics(s.pipeline.forward, body.machine, joints)
+        return FkOut(machine=body.machine, axes=list(info.axes), poses=poses.tolist())
+
+
+def _machine_out(s: _State, name: str) -> MachineOut:
+    info = s.pipeline.machine(name)
+    return MachineOut(name=info.name, axes=list(info.axes), joint_names=list(info.joint_names),
+                      description=info.description)
+
+
+def _machine_info(s: _State, name: str):
+    _catalog(s, name)
+    return s.pipeline.machine(name)
+
+
+def _rows(rows: list[list[float]], width: int, what: str) -> np.ndarray:
+    a = np.array(rows, dtype=object)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise HTTPException(422, f"{what}: every row must have {width} values")
+    return a.astype(float)
+
+
+def _kinematics(fn, machine: str, rows: np.ndarray) -> np.ndarray:
+    try:
+        return fn(machine, rows)
+    except KinematicsError as exc:
+        raise HTTPException(422, error_info(exc)) from None
+
+
+def _blocks(path: Path, start: int, rate: float, block: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """The stored batches re-cut into blocks of at most ``block`` samples."""
+    for first, t, q in iter_samples(path, start, rate):
+        for i in range(0, len(t), block):
+            yield first + i, t[i:i + block], q[i:i + block]
+
+
+async def _ndjson(header: dict, blocks: Iterator, realtime: bool) -> AsyncIterator[str]:
+    yield json.dumps(header) + "\n"
+    count, t0, wall0 = 0, None, time.monotonic()
+    async for first, t, q in iterate_in_threadpool(blocks):
+        if realtime:
+            t0 = t[0] if t0 is None else t0
+            delay = (t[0] - t0) - (time.monotonic() - wall0)
+            if delay > 0:
+                await asyncio.sleep(delay)
+        count += len(t)
+        yield json.dumps({"index": first, "t": t.tolist(), "q": q.tolist()}) + "\n"
+    yield json.dumps({"end": True, "count": count}) + "\n"
+
+
+def _csv(path: Path, names: tuple[str, ...], rate: float) -> Iterator[str]:
+    yield ",".join(("t", *names)) + "\n"
+    for _, t, q in iter_samples(path, 0, rate):
+        buf = io.StringIO()
+        np.savetxt(buf, np.column_stack([t, q]), delimiter=",", fmt="%.10g")
+        yield buf.getvalue()
+
+
+def _document_job_body(app: FastAPI) -> None:
+    """``POST /jobs`` reads its body itself (JSON or multipart): describe both in the OpenAPI schema."""
+    base = app.openapi
+
+    def openapi() -> dict:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = base()
+        job = JobIn.model_json_schema(ref_template="#/components/schemas/{model}")
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        components.update(job.pop("$defs", {}))
+        components["JobIn"] = job
+        form = {"type": "object", "required": ["machine", "program"], "properties": {
+            "machine": {"type": "string"}, "program": {"type": "string", "format": "binary"},
+            "program_name": {"type": "string"},
+            "options": {"type": "string", "description": "PostOptionsIn as JSON"}}}
+        schema["paths"]["/jobs"]["post"]["requestBody"] = {"required": True, "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/JobIn"}},
+            "multipart/form-data": {"schema": form}}}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+__all__ = ["MAX_BATCH", "Settings", "create_app", "require_key"]

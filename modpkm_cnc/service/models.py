@@ -1,0 +1,143 @@
+"""Pydantic models of the HTTP boundary (requests validated here; nothing else in the package uses them).
+
+Lengths in mm, angles in degrees, rates in Hz, times as ISO 8601 UTC strings.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+from modpkm_cnc.service.store import Job
+
+MAX_BATCH = 10_000  # poses per kinematics request
+MAX_PROGRAM_CHARS = 16 * 1024 * 1024
+
+Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+JobId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{16,64}$")]
+Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+State = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class PostOptionsIn(_In):
+    """The options of ``post``; ``None`` means the machine's or the planner's default."""
+
+    servo_rate: float = Field(1000.0, gt=0, le=20_000, description="Hz")
+    path_tolerance: float | None = Field(None, gt=0, le=100, description="mm")
+    orientation_tolerance: float | None = Field(None, gt=0, le=90, description="deg")
+    feed_override: float = Field(1.0, gt=0, le=10)
+    origin: list[Coordinate] | None = Field(None, min_length=1, max_length=6,
+                                            description="program origin in the machine frame, mm/deg")
+    margin: float | None = Field(None, ge=0, le=1000, description="safety margin to the machine limits")
+
+
+class JobIn(_In):
+    """A job: the program text, the catalog machine and the options."""
+
+    machine: Name
+    program: str = Field(max_length=MAX_PROGRAM_CHARS, description="the G-code program text")
+    program_name: Name = "program.ngc"
+    options: PostOptionsIn = Field(default_factory=PostOptionsIn)
+
+
+class ErrorOut(BaseModel):
+    type: str
+    message: str
+    file: str | None = None
+    line: int | None = None
+    col: int | None = None
+    model_config = ConfigDict(extra="allow")
+
+
+class ProgressOut(BaseModel):
+    stage: str | None = Field(description="the stage running now (or last)")
+    stages: dict[str, float] = Field(description="fraction done, 0..1, of every stage seen so far")
+
+
+class JobOut(BaseModel):
+    id: str
+    state: State
+    machine: str
+    program_name: str
+    options: dict[str, Any]
+    created: str
+    started: str | None
+    finished: str | None
+    attempts: int
+    cancel_requested: bool
+    progress: ProgressOut
+    summary: dict[str, Any] | None
+    error: ErrorOut | None
+    links: dict[str, str]
+
+    @classmethod
+    def of(cls, job: Job) -> JobOut:
+        base = f"/jobs/{job.id}"
+        links = {"self": base, "events": f"{base}/events"}
+        if job.state == "succeeded":
+            links |= {"result.mcap": f"{base}/result.mcap", "result.csv": f"{base}/result.csv",
+                      "stream": f"{base}/stream"}
+        return cls(
+            id=job.id, state=job.state, machine=job.machine, program_name=job.program_name,
+            options=job.options, created=_iso(job.created), started=_iso(job.started),
+            finished=_iso(job.finished), attempts=job.attempts,
+            cancel_requested=job.cancel_requested is not None,
+            progress=ProgressOut(stage=job.stage, stages=job.progress or {}), summary=job.summary,
+            error=ErrorOut(**job.error) if job.error else None, links=links,
+        )
+
+
+class JobPage(BaseModel):
+    items: list[JobOut]
+    total: int
+    limit: int
+    offset: int
+
+
+class MachineOut(BaseModel):
+    name: str
+    axes: list[str]
+    joint_names: list[str]
+    description: str = ""
+
+
+class PosesIn(_In):
+    """Tool poses, one row per pose, in the machine's axis order (mm, deg)."""
+
+    machine: Name
+    poses: list[list[Coordinate]] = Field(min_length=1, max_length=MAX_BATCH)
+
+
+class JointsIn(_In):
+    """Joint values, one row per configuration, in the machine's joint order (mm or deg)."""
+
+    machine: Name
+    joints: list[list[Coordinate]] = Field(min_length=1, max_length=MAX_BATCH)
+
+
+class IkOut(BaseModel):
+    machine: str
+    joint_names: list[str]
+    joints: list[list[float]]
+
+
+class FkOut(BaseModel):
+    machine: str
+    axes: list[str]
+    poses: list[list[float]]
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok"]
+    workers: int
+    jobs: dict[str, int]
+
+
+def _iso(t: float | None) -> str | None:
+    return datetime.fromtimestamp(t, UTC).isoformat(timespec="milliseconds") if t is not None else None
