@@ -1,0 +1,114 @@
+"""Performance indices and the checks built on them: velocity amplification factors psi, condition
+number kappa, serial and parallel singularity margins, stroke and conditioning violations.
+
+psi are the singular values of J (translation rows mm/mm; angle rows rad/mm multiplied by the lever arm
+h, so dimensionless), largest first. The serial margin is min_k |(b_k - a_k)·e_k| / L_k (1 = link along
+its rail, 0 = perpendicular: serial singularity); the parallel margin is |det A| with every leg row
+divided by L_k (PPa) or L_k·h (PUU) (1 = orthogonal legs, 0 = parallel singularity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from modpkm_cnc.errors import ConditioningError, KinematicsError, StrokeError
+
+from . import model
+from .legs import dot
+
+
+@dataclass(frozen=True, eq=False)
+class Conditioning:
+    """Indices per pose: ``psi`` (N, naxes) largest first, ``kappa`` (N,), ``serial_margin`` (N,) with the
+    leg that sets it in ``serial_leg`` (N,) (joint index), ``parallel_margin`` (N,)."""
+
+    psi: np.ndarray
+    kappa: np.ndarray
+    serial_margin: np.ndarray
+    serial_leg: np.ndarray
+    parallel_margin: np.ndarray
+
+
+def conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, at: str = "pivot") -> Conditioning:
+    """Indices at P (``at="pivot"``, the mechanism's own) or at the tool tip (``at="tip"``)."""
+    a_mat, b_mat = model.matrices(geom, piv, q)
+    a_norm = model.normalised_rows(geom, a_mat)
+    parallel = np.abs(np.linalg.det(a_norm))
+    singular = ~(parallel > 1e-13)
+    a_safe = np.where(singular[:, None, None], np.eye(a_mat.shape[1]), a_mat)
+    jac = model.jacobian_pivot(a_safe, b_mat)
+    if at == "tip":
+        jac = model.tip_transform(geom, piv) @ jac
+    elif at != "pivot":
+        raise ValueError(f"at must be 'pivot' or 'tip', not {at!r}")
+    jac[:, geom.rotation_axes] *= geom.lever_arm
+    psi = np.linalg.svd(jac, compute_uv=False)
+    psi[singular] = np.inf
+    psi[singular, -1] = 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = psi[:, 0] / psi[:, -1]
+    ba = model.leg_vectors(geom, piv, q)
+    ratios = np.abs(dot(ba, geom.direction)) / geom.length
+    worst = np.argmin(ratios, axis=-1)
+    serial = np.take_along_axis(ratios, worst[:, None], axis=-1)[:, 0]
+    return Conditioning(psi, kappa, serial, geom.leg_joint[worst], parallel)
+
+
+def stroke_violation(names: tuple[str, ...], stroke: np.ndarray, q: np.ndarray) -> StrokeError | None:
+    """The StrokeError of the first pose with a joint outside its stroke, or None."""
+    below, above = q < stroke[:, 0], q > stroke[:, 1]
+    bad = below | above
+    if not bad.any():
+        return None
+    index, joint = (int(v[0]) for v in np.nonzero(bad))
+    value = float(q[index, joint])
+    lo, hi = stroke[joint]
+    bound, side, by = (lo, "below its stroke min", lo - value) if below[index, joint] else (
+        hi, "above its stroke max", value - hi)
+    return StrokeError(
+        f"pose {index}: joint {names[joint]} = {value:.4f} mm is {side} {bound:g} mm by {by:.4f} mm",
+        index=index, what=f"joint {names[joint]}", value=value, bound=float(bound), unit="mm")
+
+
+def conditioning_violation(cond: Conditioning, psi_bounds: tuple[float, float], kappa_max: float,
+                           serial_min: float, parallel_min: float,
+                           joint_names: tuple[str, ...]) -> ConditioningError | None:
+    """The ConditioningError of the first pose outside the bounds (psi, kappa, margins), or None."""
+    lo, hi = psi_bounds
+    tests = [
+        (cond.psi[:, 0] > hi, "psi max", cond.psi[:, 0], hi, "above"),
+        (cond.psi[:, -1] < lo, "psi min", cond.psi[:, -1], lo, "below"),
+        (~(cond.kappa <= kappa_max), "kappa", cond.kappa, kappa_max, "above"),
+        (cond.serial_margin < serial_min, "serial margin", cond.serial_margin, serial_min, "below"),
+        (cond.parallel_margin < parallel_min, "parallel margin", cond.parallel_margin, parallel_min, "below"),
+    ]
+    first: tuple[int, int] | None = None
+    for k, (bad, *_rest) in enumerate(tests):
+        if bad.any():
+            i = int(np.argmax(bad))
+            if first is None or i < first[0]:
+                first = (i, k)
+    if first is None:
+        return None
+    index, k = first
+    _bad, what, values, bound, side = tests[k]
+    value = float(values[index])
+    if what == "serial margin":
+        what = f"serial margin of leg {joint_names[int(cond.serial_leg[index])]}"
+    return ConditioningError(
+        f"pose {index}: {what} = {value:.4f} is {side} the bound {bound:g} by {abs(value - bound):.4f}",
+        index=index, what=what, value=value, bound=float(bound))
+
+
+def first_error(*errors: KinematicsError | None) -> KinematicsError | None:
+    """The error with the lowest pose index (ties: the earlier argument)."""
+    found = [e for e in errors if e is not None]
+    return min(found, key=lambda e: e.index) if found else None
+
+
+def grid(lo: np.ndarray, hi: np.ndarray, points: int) -> np.ndarray:
+    """A full grid (points**n, n) over the box [lo, hi], corners included."""
+    axes = [np.linspace(a, b, points) for a, b in zip(lo, hi, strict=True)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))

@@ -1,0 +1,352 @@
+"""The kinematic model of a composed machine: inverse kinematics with exact path derivatives, the
+paper's matrices A and B in general form, Jacobians at P and at the tool tip, forward kinematics.
+
+Frames and units: poses are tool-tip positions in the machine frame M (mm) and the angles A = gamma,
+B = beta (deg) in the machine's axis order (X Y Z A B); joints are in mm. The translational module lives
+in its own base frame, which coincides with M unless a serial axis carries it: P_base = P - rho_s·s.
+Inside this module angles are radians and matrix columns follow the axis order with P instead of the tip.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from modpkm_cnc.errors import KinematicsError, ReachError
+
+from . import biglide, orthoglide
+from .legs import Jet, dot, leg_discriminant, rotate, rotation, solve_leg, tool_rotation
+from .rotation import one_leg_candidates, two_leg_newton
+
+DEG = np.pi / 180.0
+_Y = np.array([0.0, 1.0, 0.0])
+_Z = np.array([[0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True, eq=False)
+class Geometry:
+    """Everything the kinematics needs, as arrays; K = number of PPa + PUU legs (file order).
+
+    ``leg_joint[k]`` is the joint index of leg k; ``serial_joint`` is -1 without a serial axis.
+    ``attachment`` is d (PPa, platform-fixed) or c (PUU, tool-body-fixed), mm, relative to P.
+    """
+
+    axes: tuple[str, ...]
+    joint_names: tuple[str, ...]
+    translation: str
+    rotation: str
+    plane_z: float
+    lever_arm: float
+    tool_length: float
+    home: np.ndarray
+    leg_joint: np.ndarray
+    leg_puu: np.ndarray
+    origin: np.ndarray
+    direction: np.ndarray
+    attachment: np.ndarray
+    length: np.ndarray
+    sigma: np.ndarray
+    serial_joint: int
+    serial_direction: np.ndarray
+
+    def axis(self, letter: str) -> int | None:
+        return self.axes.index(letter) if letter in self.axes else None
+
+    @property
+    def translation_axes(self) -> list[int]:
+        return [i for i, a in enumerate(self.axes) if a in "XYZ"]
+
+    @property
+    def rotation_axes(self) -> list[int]:
+        return [i for i, a in enumerate(self.axes) if a in "AB"]
+
+
+class Pivot(NamedTuple):
+    """Poses resolved into the mechanism: P and P_base (N, 3), body vectors r = b - P_base (N, K, 3),
+    w = b - o (N, K, 3), tool axis u (N, 3), angles (rad) and the serial joint, all as path jets."""
+
+    p: Jet
+    base: Jet
+    r: Jet
+    w: Jet
+    u: Jet
+    beta: Jet
+    gamma: Jet
+    rho_s: Jet | None
+
+
+def _column(geom: Geometry, arrays: tuple, letter: str, scale: float) -> Jet:
+    i = geom.axis(letter)
+    n = len(arrays[0])
+    if i is None:
+        zero = np.zeros(n)
+        return Jet(zero, None if arrays[1] is None else zero, None if arrays[2] is None else zero)
+    return Jet(*(None if a is None else a[:, i] * scale for a in arrays))
+
+
+def _add(a: Jet, b: Jet, scale: float = 1.0) -> Jet:
+    return Jet(*(None if x is None else x + scale * y for x, y in zip(a, b, strict=True)))
+
+
+def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
+          d2: np.ndarray | None = None) -> Pivot:
+    """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg."""
+    arrays = (poses, d1, d2)
+    beta, gamma = _column(geom, arrays, "B", DEG), _column(geom, arrays, "A", DEG)
+    t = Jet(*(None if a is None else np.stack([
+        _column(geom, arrays, c, 1.0)[k] for c in "XYZ"], axis=-1) for k, a in enumerate(arrays)))
+    if geom.rotation:
+        u = rotate(beta, gamma, _Z)
+        u = Jet(*(None if x is None else x[:, 0] for x in u))
+    else:
+        ones = np.broadcast_to(_Z, t.value.shape)
+        zero = np.zeros_like(t.value)
+        u = Jet(ones, None if d1 is None else zero, None if d2 is None else zero)
+    p = _add(t, u, geom.tool_length)
+    if geom.axis("Z") is None:  # planar module without a serial axis: P stays in its plane
+        p = Jet(*(None if x is None else x.copy() for x in p))
+        p.value[:, 2] = geom.plane_z
+        for x in p[1:]:
+            if x is not None:
+                x[:, 2] = 0.0
+    rho_s = None
+    base = p
+    if geom.serial_joint >= 0:
+        s = geom.serial_direction
+        rho_s = Jet(*(None if x is None else (x[:, 2] - (geom.plane_z if k == 0 else 0.0)) / s[2]
+                      for k, x in enumerate(p)))
+        base = Jet(*(None if x is None else x - y[:, None] * s for x, y in zip(p, rho_s, strict=True)))
+    r = _body_vectors(geom, beta, gamma, len(poses), d1 is not None, d2 is not None)
+    w = Jet(*(None if x is None else x[:, None, :] + y - (geom.origin if k == 0 else 0.0)
+              for k, (x, y) in enumerate(zip(base, r, strict=True))))
+    return Pivot(p, base, r, w, u, beta, gamma, rho_s)
+
+
+def _body_vectors(geom: Geometry, beta: Jet, gamma: Jet, n: int, first: bool, second: bool) -> Jet:
+    """r_k = b_k - P_base: d_k for PPa legs, R·c_k for PUU legs, (N, K, 3)."""
+    k = len(geom.leg_joint)
+    val = np.broadcast_to(geom.attachment, (n, k, 3)).copy()
+    d1 = np.zeros((n, k, 3)) if first else None
+    d2 = np.zeros((n, k, 3)) if second else None
+    if geom.leg_puu.any():
+        rot = rotate(beta, gamma, geom.attachment[geom.leg_puu])
+        val[:, geom.leg_puu] = rot.value
+        if first:
+            d1[:, geom.leg_puu] = rot.d1
+        if second:
+            d2[:, geom.leg_puu] = rot.d2
+    return Jet(val, d1, d2)
+
+
+def reach_check(geom: Geometry, piv: Pivot) -> None:
+    """Raise :class:`ReachError` for the first pose where some leg's equation has no real root."""
+    disc = leg_discriminant(piv.w.value, geom.direction, geom.length)
+    bad = ~(disc >= 0.0)  # NaN poses are out of reach too
+    if not bad.any():
+        return
+    index, leg = (int(v[0]) for v in np.nonzero(bad))
+    w = piv.w.value[index, leg]
+    off = float(np.sqrt(max(w @ w - (w @ geom.direction[leg]) ** 2, 0.0)))
+    name = geom.joint_names[geom.leg_joint[leg]]
+    length = float(geom.length[leg])
+    raise ReachError(
+        f"pose {index}: out of reach of leg {name}: the attachment point is {off:.3f} mm from the rail, "
+        f"{off - length:.3f} mm beyond the link length {length:g} mm",
+        index=index, what=f"leg {name}", value=off, bound=length, unit="mm")
+
+
+def inverse(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
+            d2: np.ndarray | None = None) -> tuple[Jet, Pivot]:
+    """Joint values (N, nj) mm and their path derivatives; always checks reach."""
+    piv = pivot(geom, poses, d1, d2)
+    reach_check(geom, piv)
+    rho = solve_leg(piv.w, geom.direction, geom.length, geom.sigma)
+    n, nj = len(poses), len(geom.joint_names)
+    out = []
+    for k, x in enumerate(rho):
+        if x is None:
+            out.append(None)
+            continue
+        q = np.empty((n, nj))
+        q[:, geom.leg_joint] = x
+        if piv.rho_s is not None:
+            q[:, geom.serial_joint] = piv.rho_s[k]
+        out.append(q)
+    return Jet(*out), piv
+
+
+def leg_vectors(geom: Geometry, piv: Pivot, q: np.ndarray) -> np.ndarray:
+    """b_k - a_k (N, K, 3) mm."""
+    rho = q[:, geom.leg_joint]
+    return piv.w.value - rho[..., None] * geom.direction
+
+
+def _omega_directions(beta: np.ndarray) -> dict[str, np.ndarray]:
+    """Unit angular velocities per unit rate: B -> y, A -> R_y(beta)·x (exact, not the paper's i)."""
+    gam = np.stack([np.cos(beta), np.zeros_like(beta), -np.sin(beta)], axis=-1)
+    return {"B": np.broadcast_to(_Y, gam.shape), "A": gam}
+
+
+def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's A (N, nj, naxes) and B (N, nj, nj): A·xdot_P = B·rhodot.
+
+    Rows follow the joints, columns the axes with P for the tip and rad/s for angle rates (mm² and
+    mm²/rad). A serial axis along s makes its own row n·Pdot = (n·s)·rhodot_s (n = z) and removes its
+    share from the other legs through Pi = I - s nᵀ/(n·s).
+    """
+    n, nj, na = len(q), len(geom.joint_names), len(geom.axes)
+    ba = leg_vectors(geom, piv, q)
+    a_mat = np.zeros((n, nj, na))
+    b_mat = np.zeros((n, nj, nj))
+    ba_t = ba
+    if geom.serial_joint >= 0:
+        s = geom.serial_direction
+        ba_t = ba.copy()
+        ba_t[..., 2] -= dot(ba, s) / s[2]
+        a_mat[:, geom.serial_joint, geom.axis("Z")] = 1.0
+        b_mat[:, geom.serial_joint, geom.serial_joint] = s[2]
+    cols = geom.translation_axes
+    rows = geom.leg_joint
+    a_mat[:, rows[:, None], np.array(cols)[None, :]] = ba_t[..., : len(cols)]
+    puu = geom.leg_puu
+    for letter, omega in _omega_directions(piv.beta.value).items():
+        col = geom.axis(letter)
+        if col is not None and puu.any():
+            a_mat[:, rows[puu], col] = dot(ba[:, puu], np.cross(omega[:, None, :], piv.r.value[:, puu]))
+    b_mat[:, rows, rows] = dot(ba, geom.direction)
+    return a_mat, b_mat
+
+
+def jacobian_pivot(a_mat: np.ndarray, b_mat: np.ndarray) -> np.ndarray:
+    """J = A⁻¹B at P (N, naxes, nj): mm/mm for translation rows, rad/mm for angle rows."""
+    return np.linalg.solve(a_mat, b_mat)
+
+
+def tip_transform(geom: Geometry, piv: Pivot) -> np.ndarray:
+    """T (N, naxes, naxes) with xdot_tip = T·xdot_P: tdot = Pdot + omega × (t - P) = Pdot - l·omega × u."""
+    n, na = len(piv.u.value), len(geom.axes)
+    t_mat = np.broadcast_to(np.eye(na), (n, na, na)).copy()
+    cols = geom.translation_axes
+    for letter, omega in _omega_directions(piv.beta.value).items():
+        col = geom.axis(letter)
+        if col is not None:
+            lever = -geom.tool_length * np.cross(omega, piv.u.value)
+            t_mat[:, cols, col] = lever[:, : len(cols)]
+    return t_mat
+
+
+def normalised_rows(geom: Geometry, a_mat: np.ndarray) -> np.ndarray:
+    """A with each leg row divided by L_k (PPa) or L_k·h (PUU): dimensionless parallel margin."""
+    scale = np.ones(len(geom.joint_names))
+    scale[geom.leg_joint] = geom.length * np.where(geom.leg_puu, geom.lever_arm, 1.0)
+    return a_mat / scale[None, :, None]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Forward kinematics
+
+
+def _mode_ok(geom: Geometry, legs: np.ndarray, b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Working mode of each candidate: sigma_k·e_k·(a_k - b_k) >= 0 (to rounding), all legs -> (N, ...)."""
+    e, sig, length = geom.direction[legs], geom.sigma[legs], geom.length[legs]
+    return (sig * dot(a - b, e) >= -1e-9 * length).all(axis=-1)
+
+
+def _pick(ok: np.ndarray, score: np.ndarray) -> np.ndarray:
+    """Index (N,) of the best of two candidates: valid working mode first, then lowest score."""
+    return np.argmin(np.where(ok, 0.0, 1e30) + score, axis=-1)
+
+
+def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
+    """Tip poses (N, naxes) from joints (N, nj). ``seed`` (N, naxes) picks the branch / starts Newton."""
+    n = len(q)
+    rho = q[:, geom.leg_joint]
+    sliders = geom.origin + rho[..., None] * geom.direction  # a_k (N, K, 3)
+    trans = np.flatnonzero(~geom.leg_puu)
+    home_piv = pivot(geom, geom.home[None])
+    seed_piv = pivot(geom, seed) if seed is not None else None
+
+    centers = sliders[:, trans] - geom.attachment[trans]
+    if geom.translation == "biglide":
+        cand, disc = biglide.candidates(centers, geom.length[trans], geom.plane_z)
+    else:
+        cand, disc = orthoglide.candidates(centers, geom.length[trans])
+    _unassemblable(geom, disc, trans, "translation")
+    b = cand[:, :, None, :] + geom.attachment[trans]
+    ok = _mode_ok(geom, trans, b, sliders[:, None, trans])
+    if seed_piv is not None:
+        score = np.linalg.norm(cand - seed_piv.base.value[:, None], axis=-1)
+    else:
+        dims = 2 if geom.translation == "biglide" else 3
+        home_det = np.linalg.det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
+        dets = np.linalg.det((b - sliders[:, None, trans])[..., :dims])
+        score = (np.sign(dets) != np.sign(home_det)).astype(float)
+    base = np.take_along_axis(cand, _pick(ok, score)[:, None, None], axis=1)[:, 0]
+
+    beta, gamma = np.zeros(n), np.zeros(n)
+    puu = np.flatnonzero(geom.leg_puu)
+    if geom.rotation == "revolute":
+        beta = _revolute(geom, base, sliders, puu, home_piv, seed_piv)
+    elif geom.rotation == "universal":
+        if seed_piv is not None:
+            start = np.stack([seed_piv.beta.value, seed_piv.gamma.value], axis=-1)
+        else:
+            start = np.tile([home_piv.beta.value[0], home_piv.gamma.value[0]], (n, 1))
+        v = base[:, None, :] - sliders[:, puu]
+        beta, gamma = two_leg_newton(v, geom.attachment[puu], geom.length[puu], start).T
+        rc = np.einsum("nij,kj->nki", tool_rotation(beta, gamma), geom.attachment[puu])
+        bad = ~_mode_ok(geom, puu, base[:, None, :] + rc, sliders[:, puu])
+        if bad.any():
+            index = int(np.flatnonzero(bad)[0])
+            raise KinematicsError(
+                f"pose {index}: orientation forward kinematics converged to another working mode "
+                "(give a seed closer to the pose)", index=index, what="rotation legs")
+
+    p = base.copy()
+    if geom.serial_joint >= 0:
+        p += q[:, geom.serial_joint, None] * geom.serial_direction
+    u = tool_rotation(beta, gamma)[:, :, 2]
+    tip = p - geom.tool_length * u
+    columns = {"X": tip[:, 0], "Y": tip[:, 1], "Z": tip[:, 2], "A": gamma / DEG, "B": beta / DEG}
+    return np.stack([columns[a] for a in geom.axes], axis=-1)
+
+
+def _home_leg_vectors(geom: Geometry, home_piv: Pivot) -> np.ndarray:
+    """b_k - a_k (K, 3) at the home pose: the reference for the assembly-mode signs."""
+    rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma).value
+    return (home_piv.w.value - rho[..., None] * geom.direction)[0]
+
+
+def _unassemblable(geom: Geometry, disc: np.ndarray, legs: np.ndarray, what: str) -> None:
+    bad = ~(disc >= 0.0)
+    if bad.any():
+        index = int(np.flatnonzero(bad)[0])
+        names = ", ".join(geom.joint_names[geom.leg_joint[k]] for k in legs)
+        raise ReachError(
+            f"pose {index}: joint values {names} cannot be assembled ({what} legs do not meet; "
+            f"discriminant {float(disc[index]):.4g})", index=index, what=names, value=float(disc[index]),
+            bound=0.0)
+
+
+def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.ndarray, home_piv: Pivot,
+              seed_piv: Pivot | None) -> np.ndarray:
+    """beta (N,) from the single PUU leg, closed form; the root of the home (or seed) branch."""
+    k = int(puu[0])
+    c = geom.attachment[k]
+    v = base - sliders[:, k]
+    cand, margin = one_leg_candidates(v, c, float(geom.length[k]))
+    _unassemblable(geom, margin, puu, "rotation")
+    r = np.einsum("nmij,j->nmi", rotation(cand), c)
+    b = base[:, None, :] + r
+    a = sliders[:, None, k]
+    ok = _mode_ok(geom, puu, b[:, :, None, :], a[:, :, None, :])
+    if seed_piv is not None:
+        score = np.abs(np.angle(np.exp(1j * (cand - seed_piv.beta.value[:, None]))))
+    else:
+        home_r = home_piv.r.value[0, k]
+        home_arm = np.cross(_Y, home_r) @ _home_leg_vectors(geom, home_piv)[k]
+        arms = dot(np.cross(_Y, r), b - a)
+        score = (np.sign(arms) != np.sign(home_arm)).astype(float)
+    return np.take_along_axis(cand, _pick(ok, score)[:, None], axis=1)[:, 0]
