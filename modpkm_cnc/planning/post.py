@@ -1,0 +1,333 @@
+"""The end-to-end postprocessor: G-code program -> time-optimal actuator motion -> MCAP joint stream.
+
+Pipeline: ``interpret`` (moves) -> ``build_path`` (runs and stops, program frame) -> ``plan_run`` per
+run (TOPP-RA under the actuator limits, windowed, densely checked) -> ``sample_run`` at the servo rate
+(post-checked) -> :class:`~modpkm_cnc.output.JointStreamWriter` (atomic). Everything streams run by run,
+so memory does not grow with the program.
+
+Frames and units: the program's G53 coordinates (mm, deg) plus ``origin`` (mm, XYZ) are the machine
+frame M; joints are in mm; times in s. The joint stream is on one clock, sample k at k / servo_rate:
+between runs and during dwells the actuators hold their last position.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from modpkm_cnc.errors import Cancelled, GCodeError, PlanningError
+from modpkm_cnc.output import JointStreamWriter
+from modpkm_cnc.planning.checks import SampleReport
+from modpkm_cnc.planning.sampling import new_report, sample_run
+from modpkm_cnc.planning.topp import PlanOptions, RunPlan
+from modpkm_cnc.planning.window import plan_run
+
+if TYPE_CHECKING:
+    from modpkm_cnc.kinematics import Machine
+    from modpkm_cnc.path import Run
+
+Progress = Callable[[str, float], None]
+
+_LINEAR = ("X", "Y", "Z")
+
+
+@dataclass(frozen=True)
+class PostOptions:
+    """Options of one post job.
+
+    ``servo_rate`` Hz; ``path_tolerance`` mm and ``orientation_tolerance`` deg for blending (None: the
+    machine's defaults); ``feed_override`` multiplies programmed feeds (not rapids); ``origin`` is where
+    the program zero (X Y Z, mm) sits in the machine frame M (None: the centre of the machine's declared
+    workspace box, so a program written around its own zero runs in the middle of the workspace);
+    ``margin`` the fraction of the actuator velocity and acceleration limits kept in reserve.
+    """
+
+    servo_rate: float = 1000.0
+    path_tolerance: float | None = None
+    orientation_tolerance: float | None = None
+    feed_override: float = 1.0
+    origin: tuple[float, float, float] | None = None
+    margin: float = 0.02
+
+    def __post_init__(self) -> None:
+        checks = (
+            ("servo_rate", self.servo_rate, lambda v: 0 < v <= 100_000, "in (0, 100000] Hz"),
+            ("path_tolerance", self.path_tolerance, lambda v: v is None or v >= 0, ">= 0 mm"),
+            ("orientation_tolerance", self.orientation_tolerance, lambda v: v is None or v >= 0, ">= 0 deg"),
+            ("feed_override", self.feed_override, lambda v: 0 < v <= 10, "in (0, 10]"),
+            ("margin", self.margin, lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
+        )
+        for name, value, ok, what in checks:
+            try:
+                good = bool(ok(value)) and (value is None or np.isfinite(value))
+            except TypeError:
+                good = False
+            if not good:
+                raise PlanningError(f"option {name} must be {what}, not {value!r}")
+        if self.origin is not None:
+            try:
+                origin = tuple(float(v) for v in self.origin)
+            except (TypeError, ValueError):
+                origin = ()
+            if len(origin) != 3 or not np.all(np.isfinite(origin)):
+                raise PlanningError(f"option origin must be three finite numbers X,Y,Z (mm), "
+                                    f"not {self.origin!r}")
+            object.__setattr__(self, "origin", origin)
+
+
+@dataclass(frozen=True)
+class ActuatorPeaks:
+    """Peak |velocity| (mm/s) and |acceleration| (mm/s²) of one actuator, and as fractions of its limit;
+    ``jerk`` the largest |Δacceleration|/Δt between consecutive samples (mm/s³)."""
+
+    name: str
+    velocity: float
+    velocity_limit: float
+    velocity_fraction: float
+    acceleration: float
+    acceleration_limit: float
+    acceleration_fraction: float
+    jerk: float
+
+
+@dataclass(frozen=True)
+class Extreme:
+    """A conditioning extreme along the planned path and the G-code line where it occurs (None, 0: no
+    motion was planned)."""
+
+    value: float | None
+    line: int
+
+
+@dataclass(frozen=True)
+class PostSummary:
+    """What one post job produced. Times in s, rates in Hz; ψ dimensionless (velocity amplification
+    factors at the platform point P, rotations normalised by the lever arm), κ = ψ_max/ψ_min."""
+
+    program: str
+    machine: str
+    output: str
+    cycle_time_s: float
+    samples: int
+    servo_rate_hz: float
+    actuators: tuple[ActuatorPeaks, ...]
+    psi_max: Extreme
+    psi_min: Extreme
+    kappa_max: Extreme
+    max_jerk: float         # mm/s³, over every actuator
+    lines: int              # source lines of the program
+    runs: int               # motions from rest to rest
+    stops: int
+    path_length_mm: float   # sum of the runs' path parameter lengths
+    origin: tuple[float, ...]  # program zero in M, per machine axis (mm, deg)
+    compute_time_s: float
+
+    def to_dict(self) -> dict:
+        """JSON-able form (nested dicts and lists)."""
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class _Conditioning:
+    """Running extremes of ψ and κ over the planned gridpoints."""
+
+    psi_max: Extreme = Extreme(-np.inf, 0)
+    psi_min: Extreme = Extreme(np.inf, 0)
+    kappa_max: Extreme = Extreme(-np.inf, 0)
+
+    def update(self, plan: RunPlan) -> None:
+        space = plan.space
+        cond = space.machine.conditioning(space.poses(plan.s))
+        psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
+        top, low, kappa = np.nanmax(psi, axis=1), np.nanmin(psi, axis=1), cond.kappa
+
+        def line(i: int) -> int:
+            return int(space.run.line_at(np.array([plan.s[i]]))[0])
+
+        i = int(np.argmax(top))
+        if top[i] > self.psi_max.value:
+            self.psi_max = Extreme(float(top[i]), line(i))
+        i = int(np.argmin(low))
+        if low[i] < self.psi_min.value:
+            self.psi_min = Extreme(float(low[i]), line(i))
+        i = int(np.argmax(kappa))
+        if kappa[i] > self.kappa_max.value:
+            self.kappa_max = Extreme(float(kappa[i]), line(i))
+
+
+def default_origin(machine: Machine) -> np.ndarray:
+    """Program zero in M per machine axis: the centre of the declared workspace box on X Y Z, 0 deg on
+    the rotary axes (programs give absolute angles)."""
+    centre = 0.5 * (np.asarray(machine.workspace_lo, float) + np.asarray(machine.workspace_hi, float))
+    return np.array([centre[i] if a in _LINEAR else 0.0 for i, a in enumerate(machine.axes)])
+
+
+def machine_origin(machine: Machine, origin: tuple[float, float, float] | None) -> np.ndarray:
+    """``origin`` (X Y Z mm) as a vector over the machine's axes; None -> :func:`default_origin`."""
+    if origin is None:
+        return default_origin(machine)
+    xyz = dict(zip(_LINEAR, origin, strict=True))
+    return np.array([xyz.get(a, 0.0) for a in machine.axes], dtype=float)
+
+
+class _Clock:
+    """The global servo clock: emits hold samples so that the stream has every tick exactly once."""
+
+    def __init__(self, writer: JointStreamWriter, rate: float) -> None:
+        self.writer, self.rate = writer, rate
+        self.next_k = 0        # next tick to write
+        self.q: np.ndarray | None = None  # last written (or first planned) actuator position
+
+    def hold_until(self, k_end: int) -> None:
+        """Write ticks next_k .. k_end - 1 at rest at ``q``."""
+        n = k_end - self.next_k
+        if n <= 0 or self.q is None:
+            return
+        t = np.arange(self.next_k, k_end) / self.rate
+        q = np.broadcast_to(self.q, (n, self.q.size))
+        zero = np.zeros_like(q)
+        for i in range(0, n, 100_000):
+            sl = slice(i, i + 100_000)
+            self.writer.write(t[sl], q[sl], zero[sl], zero[sl])
+        self.next_k = k_end
+
+    def write(self, k0: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Write planned samples k0 .. k0 + n - 1, dropping ticks already written."""
+        if self.q is None:
+            self.q = q[0]
+        self.hold_until(k0)
+        skip = max(self.next_k - k0, 0)
+        if skip < t.size:
+            self.writer.write(t[skip:], q[skip:], qd[skip:], qdd[skip:])
+            self.next_k = k0 + t.size
+            self.q = q[-1]
+
+
+def post(
+    program: str | os.PathLike, machine: str | Machine, output: str | os.PathLike, *,
+    text: str | None = None, options: PostOptions = PostOptions(),  # noqa: B008 (frozen, immutable)
+    progress: Progress | None = None, cancelled: Callable[[], bool] | None = None,
+) -> PostSummary:
+    """Plan ``program`` on ``machine`` and write the joint stream to ``output`` (MCAP), atomically.
+
+    ``text`` given: it is the program and ``program`` only its display name. ``progress(stage,
+    fraction)`` is called with stages ``interpret``, ``plan`` (fraction of source lines done) and
+    ``write``; ``cancelled()`` is polled between runs and sample blocks (raises :class:`Cancelled`).
+    Raises only :class:`ModpkmError` subclasses; on any failure ``output`` is left as it was.
+    """
+    # The other stages are imported here, not at module level, so that importing the planning core
+    # (which imports this package) never needs the whole pipeline.
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.kinematics import load_machine
+    from modpkm_cnc.path import PathOptions, Stop, build_path
+
+    started = time.perf_counter()
+    report = progress or (lambda stage, fraction: None)
+    name = str(program)
+    if text is None:
+        try:
+            text = Path(program).read_text(encoding="utf-8", errors="replace")
+        except OSError as exc:
+            raise GCodeError(name, 0, 0, f"cannot read the program: {exc.strerror or exc}") from exc
+    mach = load_machine(machine) if isinstance(machine, str | os.PathLike) else machine
+    origin = machine_origin(mach, options.origin)
+    lines = text.count("\n") + (0 if text.endswith("\n") else 1)
+
+    def check_cancel() -> None:
+        if cancelled is not None and cancelled():
+            raise Cancelled(f"{name}: cancelled")
+
+    report("interpret", 0.0)
+    moves = interpret(name, text=text)
+    path_options = PathOptions(
+        path_tolerance=mach.path_tolerance if options.path_tolerance is None else options.path_tolerance,
+        orientation_tolerance=(mach.orientation_tolerance if options.orientation_tolerance is None
+                               else options.orientation_tolerance),
+        machine=mach.name,
+    )
+    plan_options = PlanOptions(margin=options.margin, feed_override=options.feed_override)
+    job = {
+        "program": name, "machine": mach.name, "machine_source": mach.source,
+        "options": dataclasses.asdict(options), "origin": origin.tolist(),
+        "modpkm_cnc": _version(), "python": platform.python_version(),
+    }
+    samples = new_report(mach)
+    cond = _Conditioning()
+    runs = stops = 0
+    length = 0.0
+    t_end = 0.0  # end of the last run or dwell on the global clock, s
+    tooled: dict[float, Machine] = {}
+    with JointStreamWriter(output, mach.joint_names, options.servo_rate, job=job) as writer:
+        writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
+        writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
+        clock = _Clock(writer, options.servo_rate)
+        for item in build_path(moves, axes=mach.axes, options=path_options, source=name):
+            check_cancel()
+            if isinstance(item, Stop):
+                stops += 1
+                t_end += item.dwell_s
+                continue
+            runs += 1
+            plan = plan_run(item, _with_tool(mach, item, tooled), origin, plan_options, file=name)
+            cond.update(plan)
+            length += item.length
+            for block in sample_run(plan, options.servo_rate, t0=t_end, report=samples):
+                check_cancel()
+                clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
+            t_end += plan.duration
+            report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
+        clock.hold_until(int(np.floor(t_end * options.servo_rate + 1e-9)) + 1)
+        summary = _summary(name, mach, str(output), t_end, clock.next_k, options, samples, cond, lines,
+                           runs, stops, length, origin, time.perf_counter() - started)
+        report("write", 1.0)
+        writer.finish(summary.to_dict())
+    return summary
+
+
+def _with_tool(machine: Machine, run: Run, cache: dict[float, Machine]) -> Machine:
+    """The machine with the run's tool length offset (G43, along the tool axis) added to ℓ."""
+    offset = float(run.tool_offset[2])
+    if offset == 0.0:
+        return machine
+    if offset not in cache:
+        cache[offset] = machine.with_tool_length(machine.tool_length + offset)
+    return cache[offset]
+
+
+def _summary(
+    name: str, machine: Machine, output: str, cycle: float, samples: int, options: PostOptions,
+    report: SampleReport, cond: _Conditioning, lines: int, runs: int, stops: int, length: float,
+    origin: np.ndarray, compute: float,
+) -> PostSummary:
+    vmax, amax = np.asarray(machine.vmax, float), np.asarray(machine.amax, float)
+    actuators = tuple(
+        ActuatorPeaks(j, float(v), float(vl), float(v / vl), float(a), float(al), float(a / al), float(jk))
+        for j, v, vl, a, al, jk in zip(machine.joint_names, report.max_vel, vmax, report.max_acc, amax,
+                                       report.max_jerk, strict=True)
+    )
+
+    def finite(e: Extreme) -> Extreme:
+        return e if np.isfinite(e.value) else Extreme(None, 0)
+
+    return PostSummary(
+        program=name, machine=machine.name, output=output, cycle_time_s=float(cycle), samples=int(samples),
+        servo_rate_hz=float(options.servo_rate), actuators=actuators, psi_max=finite(cond.psi_max),
+        psi_min=finite(cond.psi_min), kappa_max=finite(cond.kappa_max),
+        max_jerk=float(np.max(report.max_jerk, initial=0.0)), lines=lines, runs=runs, stops=stops,
+        path_length_mm=float(length), origin=tuple(float(v) for v in origin), compute_time_s=float(compute),
+    )
+
+
+def _version() -> str:
+    from modpkm_cnc import __version__
+
+    return __version__
+
