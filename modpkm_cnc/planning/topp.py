@@ -57,6 +57,7 @@ class RunPlan:
     vmax: np.ndarray   # planned actuator limits (after the margin), per joint
     amax: np.ndarray
     margin: float
+    feed_override: float = 1.0
     file: str = ""
     solves: int = 0    # toppra solves, re-solves included
     solved_gridpoints: int = 0

@@ -56,7 +56,32 @@ def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
         n = np.maximum(np.ceil(length[sl] / opts.ds_max), np.ceil(bend * length[sl] / opts.dtheta))
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
-    return subdivide(b, counts)
+    grid = subdivide(b, counts)
+    return np.union1d(grid, _end_grading(space, grid, opts))
+
+
+def _end_grading(space: JointSpace, grid: np.ndarray, opts: PlanOptions) -> np.ndarray:
+    """Extra gridpoints near both ends of the run, halving towards the stop.
+
+    A stage's s̈ is constant, so a first stage longer than the distance needed to reach the cap
+    (slow feeds) would stretch the start-up over the whole stage; halve until a quarter of that distance.
+    """
+    ends = grid[[0, -1]]
+    _, dq, _ = space.derivatives(ends)
+    vmax = np.asarray(space.machine.vmax, dtype=float)
+    amax = np.asarray(space.machine.amax, dtype=float)
+    with np.errstate(divide="ignore"):
+        speed = np.sqrt(speed_caps(dq, vmax, feed_caps(space.run, ends, opts.feed_override)))
+        accel = np.min(amax / np.abs(dq), axis=1)
+    reach = speed**2 / (2 * accel) / 4
+    first = np.diff(grid)[[0, -1]]
+    points = []
+    for end, sign, stage, r in zip(ends, (1.0, -1.0), first, reach, strict=True):
+        d = stage / 2
+        while d > max(r, 1e-4 * opts.ds_max) and len(points) < 64:
+            points.append(end + sign * d)
+            d /= 2
+    return np.asarray(points)
 
 
 @dataclass
@@ -82,7 +107,10 @@ class _Window:
 
 def _window_arrays(space: JointSpace, s: np.ndarray, override: float) -> _Window:
     _, dq, ddq = space.derivatives(s)
-    return _Window(s, dq, ddq, feed_caps(space.run, s, override), np.ones(s.size))
+    # A gridpoint on a piece break belongs to both pieces: take the lower of the two feed caps.
+    before = np.maximum(s - 1e-9 * max(space.length, 1.0), 0.0)
+    feed = np.minimum(feed_caps(space.run, s, override), feed_caps(space.run, before, override))
+    return _Window(s, dq, ddq, feed, np.ones(s.size))
 
 
 def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float) -> _Window:
@@ -134,7 +162,7 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
             if last or c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
                 break
             extra *= 2
-        c = max(c, 1)
+        c = max(min(c, opts.window_stages), 1)
         s_commit = w.s[c]
         for attempt in range(opts.max_refinements + 1):
             try:
@@ -175,4 +203,4 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
     except ToppFailure as exc:
         raise PlanningError(str(exc), file=file) from exc
     return RunPlan(space=space, s=s, sd=sd, sdd=sdd, t=t, vmax=vplan, amax=aplan, margin=opts.margin,
-                   file=file, solves=solves, solved_gridpoints=solved)
+                   feed_override=opts.feed_override, file=file, solves=solves, solved_gridpoints=solved)

@@ -1,0 +1,249 @@
+"""Planning core: TOPP-RA along the exact joint path, windows, dense checks, servo-rate samples.
+
+References are independent of the code under test: closed-form bang-bang times, finite differences of
+sampled positions, and a single solve for the windowed plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_planning_core_fakes import FakeBiglide, FakeRun, straight
+
+from modpkm_cnc.errors import PlanningError
+from modpkm_cnc.planning.checks import piece_breaks
+from modpkm_cnc.planning.joint_path import JointPath, JointSpace
+from modpkm_cnc.planning.sampling import sample_run, state_at, verify_run
+from modpkm_cnc.planning.topp import PlanOptions
+from modpkm_cnc.planning.window import plan_run, run_gridpoints
+
+
+def bang_bang(distance: float, v: float, a: float) -> float:
+    """Rest-to-rest time of one axis over ``distance`` under |v| <= v, |a| <= a."""
+    return distance / v + v / a if distance > v * v / a else 2 * np.sqrt(distance / a)
+
+
+def curvy_run(feed: float = 120.0) -> FakeRun:
+    """Line, tangent arc, line, tangent arc (about 330 mm), one program line per piece."""
+    a0 = np.arctan2(-30, 40)
+    c1 = np.array([30 - 40, 40 + 30])
+    end1 = c1 + 50 * np.array([np.cos(a0 + 1.2), np.sin(a0 + 1.2)])
+    d1 = np.array([-np.sin(a0 + 1.2), np.cos(a0 + 1.2)])
+    p2 = end1 + 80 * d1
+    n2 = np.array([d1[1], -d1[0]])  # right-hand normal: clockwise arc
+    c2 = p2 + 30 * n2
+    a2 = np.arctan2(*(p2 - c2)[::-1])
+    return FakeRun([
+        ("line", (0, 0), (30, 40), feed, 10),
+        ("arc", c1, 50.0, a0, 1.2, feed, 11),
+        ("line", end1, p2, np.inf, 12),
+        ("arc", c2, 30.0, a2, -2.5, feed / 2, 13),
+    ])
+
+
+ORIGIN2 = np.zeros(2)
+
+
+# --- analytic cases -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("distance", [200.0, 20.0])
+def test_straight_line_matches_bang_bang_time(distance):
+    # Along y at x = 0 the biglide's q2 = y + L is exactly linear and q1 hardly moves: q2 alone binds.
+    m = FakeBiglide()
+    plan = plan_run(straight((0, -distance / 2), (0, distance / 2)), m, ORIGIN2, PlanOptions(ds_max=0.5))
+    ref = bang_bang(distance, m.vmax[1] * 0.98, m.amax[1] * 0.98)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+
+
+def test_pure_rotation_matches_bang_bang_time():
+    m = FakeBiglide(rotary=True)
+    run = straight((10, 20, 0), (10, 20, 60), naxes=3)  # only B moves: 60 deg
+    plan = plan_run(run, m, np.zeros(3), PlanOptions(ds_max=0.5))
+    ref = bang_bang(60.0, m.vmax[2] * 0.98, m.amax[2] * 0.98)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+    report = verify_run(plan)
+    assert report.max_vel[:2].max() < 1e-9  # the legs stay put
+
+
+def test_margin_is_applied_to_both_limits():
+    m = FakeBiglide()
+    run = straight((0, -100), (0, 100))
+    for margin in (0.0, 0.1):
+        plan = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=0.5, margin=margin))
+        ref = bang_bang(200.0, m.vmax[1] * (1 - margin), m.amax[1] * (1 - margin))
+        assert plan.duration == pytest.approx(ref, rel=1e-3)
+
+
+# --- exact constant-acceleration model --------------------------------------------------------------
+
+def test_plan_is_exact_constant_acceleration_and_rest_to_rest():
+    plan = plan_run(curvy_run(), FakeBiglide(), ORIGIN2)
+    assert plan.sd[0] == 0 and plan.sd[-1] == 0
+    np.testing.assert_allclose(plan.sd[1:] ** 2, plan.sd[:-1] ** 2 + 2 * plan.sdd * np.diff(plan.s),
+                               atol=1e-9 * plan.sd.max() ** 2)
+    # the stage times of the constant-acceleration model, recomputed from ṡ and s̈ alone
+    dt = np.diff(plan.t)
+    np.testing.assert_allclose(plan.sd[:-1] + plan.sdd * dt, plan.sd[1:], atol=1e-6 * plan.sd.max())
+    s, sd, _ = state_at(plan, plan.t)
+    np.testing.assert_allclose(s, plan.s, atol=1e-9)
+
+
+def test_gridpoints_include_every_break_and_densify_on_arcs():
+    run = curvy_run()
+    space = JointSpace(run, FakeBiglide(), ORIGIN2)
+    opts = PlanOptions(ds_max=5.0, dtheta=0.05)
+    grid = run_gridpoints(space, opts)
+    assert np.all(np.diff(grid) > 0)
+    assert np.isin(piece_breaks(run), grid).all()
+    per_piece = np.diff(np.searchsorted(grid, piece_breaks(run)))
+    # piece 3 is a 2.5 rad arc of radius 30: at least 2.5 / 0.05 stages; piece 2 (80 mm line): 16
+    assert per_piece[3] >= 50 and 16 <= per_piece[2] <= 17
+
+
+# --- caps ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("override", [1.0, 0.5])
+def test_feed_cap_and_override_are_honoured(override):
+    m = FakeBiglide()
+    feed = 40.0
+    plan = plan_run(straight((0, -100), (0, 100), feed=feed), m, ORIGIN2, PlanOptions(feed_override=override))
+    cap = feed * override
+    assert plan.sd.max() <= cap * (1 + 1e-9)
+    assert plan.sd.max() >= cap * (1 - 1e-6)  # long enough to cruise at the cap
+    assert plan.duration == pytest.approx(bang_bang(200.0, cap, m.amax[1] * 0.98), rel=2e-3)
+    report = verify_run(plan)
+    assert report.max_feed_ratio <= 1 + 1e-9
+
+
+def test_rapids_limited_by_the_machine_only():
+    m = FakeBiglide()
+    plan = plan_run(straight((0, -100), (0, 100)), m, ORIGIN2, PlanOptions(feed_override=0.1))
+    assert plan.sd.max() == pytest.approx(m.vmax[1] * 0.98, rel=1e-6)
+
+
+# --- windows ------------------------------------------------------------------------------------
+
+def test_windowed_plan_is_within_half_a_percent_of_a_single_solve():
+    m = FakeBiglide()
+    run = curvy_run()
+    single = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=0.5, window_stages=100_000))
+    windowed = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=0.5, window_stages=60))
+    assert single.solves >= 1 and windowed.solves >= 8
+    assert abs(windowed.duration / single.duration - 1) <= 0.005
+    assert windowed.duration >= single.duration * (1 - 1e-3)
+    verify_run(windowed)
+
+
+def test_windows_meet_with_continuous_speed():
+    plan = plan_run(curvy_run(), FakeBiglide(), ORIGIN2, PlanOptions(ds_max=0.5, window_stages=40))
+    # ṡ² affine per stage everywhere, including where windows were stitched
+    np.testing.assert_allclose(plan.sd[1:] ** 2, plan.sd[:-1] ** 2 + 2 * plan.sdd * np.diff(plan.s),
+                               atol=1e-9 * plan.sd.max() ** 2)
+
+
+# --- limits between gridpoints ------------------------------------------------------------------
+
+def test_coarse_grid_is_refined_until_samples_respect_the_limits():
+    m = FakeBiglide()
+    # tight arc, a grid far too coarse for it: the planner must refine or tighten, never emit a violation
+    run = FakeRun([("arc", (0.0, 0.0), 20.0, 0.0, 2 * np.pi, np.inf, 7)])
+    opts = PlanOptions(ds_max=50.0, dtheta=1.0, margin=0.02)
+    plan = plan_run(run, m, ORIGIN2, opts)
+    assert plan.solves > 1
+    report = verify_run(plan)
+    assert report.vel_ratio <= 1 + 1e-6 and report.acc_ratio <= 1 + 1e-6
+    fine = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=1.0, dtheta=0.02))
+    assert fine.duration <= plan.duration <= fine.duration * 1.05
+
+
+# --- samples ------------------------------------------------------------------------------------
+
+def _all_samples(plan, rate, block=100_000):
+    blocks = list(sample_run(plan, rate, block=block))
+    return {k: np.concatenate([getattr(b, k) for b in blocks]) for k in ("t", "s", "q", "dq", "ddq")}
+
+
+def test_samples_agree_with_finite_differences_of_positions():
+    m = FakeBiglide()
+    plan = plan_run(curvy_run(), m, ORIGIN2)
+    rate = 1000.0
+    h = 1 / rate
+    smp = _all_samples(plan, rate)
+    q = smp["q"]
+    fd_v = np.diff(q, axis=0) / h             # mean velocity over each sample interval
+    fd_a = np.diff(q, 2, axis=0) / h**2       # mean acceleration over two intervals
+    assert np.all(np.abs(fd_v) <= m.vmax * (1 + 1e-6))
+    assert np.all(np.abs(fd_a) <= m.amax * (1 + 1e-4))
+    mid_v = 0.5 * (smp["dq"][1:] + smp["dq"][:-1])
+    assert np.abs(fd_v - mid_v).max() <= 0.25 * m.amax.max() * h  # trapezoid error under a step in q̈
+    central = (q[2:] - q[:-2]) / (2 * h)
+    assert np.median(np.abs(central - smp["dq"][1:-1])) <= 1e-3
+    # acceleration from velocities, away from the few steps of s̈
+    fd_acc = np.diff(smp["dq"], axis=0) / h
+    close = np.abs(fd_acc - 0.5 * (smp["ddq"][1:] + smp["ddq"][:-1])) <= 1e-2 * m.amax.max()
+    assert close.mean() > 0.95
+
+
+def test_sample_blocks_are_a_partition_and_start_and_end_at_rest():
+    plan = plan_run(curvy_run(), FakeBiglide(), ORIGIN2)
+    one = _all_samples(plan, 1000.0)
+    small = _all_samples(plan, 1000.0, block=333)
+    for k in one:
+        np.testing.assert_array_equal(one[k], small[k])
+    assert np.all(np.diff(one["t"]) > 0) and one["t"][0] == 0.0
+    assert one["t"][-1] <= plan.duration < one["t"][-1] + 1e-3
+    np.testing.assert_allclose(one["dq"][0], 0.0, atol=1e-12)
+    assert np.abs(one["dq"][-1]).max() <= FakeBiglide().amax.max() * 1e-3  # within one sample of rest
+
+
+def test_samples_follow_a_global_clock():
+    plan = plan_run(straight((0, -10), (0, 10)), FakeBiglide(), ORIGIN2)
+    blocks = list(sample_run(plan, 1000.0, t0=1.2345))
+    t = np.concatenate([b.t for b in blocks])
+    np.testing.assert_allclose(t * 1000.0, np.round(t * 1000.0), atol=1e-9)
+    assert t[0] >= 1.2345 and t[0] - 1.2345 < 1e-3 and blocks[0].k0 == 1235
+
+
+# --- checks before planning ---------------------------------------------------------------------
+
+def test_stroke_error_names_the_line_the_actuator_the_value_and_the_bound():
+    m = FakeBiglide()
+    run = FakeRun([("line", (0, 0), (0, 100), 50.0, 21), ("line", (0, 100), (0, 300), 50.0, 22)])
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, m, ORIGIN2, file="part.ngc")
+    e = err.value
+    assert e.file == "part.ngc" and e.line == 22
+    msg = str(e)
+    assert msg.startswith("part.ngc:22:") and "q2" in msg and "700" in msg
+
+
+def test_reach_error_fires_at_the_first_bad_line_even_if_brief():
+    m = FakeBiglide(stroke=np.array([[-1e4, 1e4], [-1e4, 1e4]]))
+    # the arc of line 6 leaves the reach (|y| < 450) only in its middle: dense sampling must catch it
+    run = FakeRun([("line", (-50, 260), (0, 260), np.inf, 5),
+                   ("arc", (0, 360), 100.0, -np.pi / 2, 1.5 * np.pi, np.inf, 6)])
+    assert np.abs(run.evaluate(run.breaks)).max() < 450
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, m, ORIGIN2, file="x.ngc")
+    assert err.value.line == 6 and "ReachError" in str(err.value) and "450" in str(err.value)
+
+
+def test_unblended_corner_is_rejected_with_its_line():
+    run = FakeRun([("line", (0, 0), (50, 0), 50.0, 3), ("line", (50, 0), (50, 50), 50.0, 4)])
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, FakeBiglide(), ORIGIN2, file="c.ngc")
+    assert err.value.line in (3, 4) and "corner" in str(err.value)
+
+
+# --- the toppra view of the joint path ----------------------------------------------------------
+
+def test_joint_path_is_a_toppra_geometric_path_with_scaled_derivatives():
+    space = JointSpace(curvy_run(), FakeBiglide(), ORIGIN2)
+    path = JointPath(space, 10.0, 210.0, 200.0)
+    np.testing.assert_allclose(path.path_interval, [0.0, 1.0])
+    assert path.dof == 2 and path(0.5).shape == (2,) and path(np.linspace(0, 1, 7), 2).shape == (7, 2)
+    x = np.linspace(0.013, 0.987, 30)  # avoids the piece breaks, where q'' jumps
+    h = 1e-6
+    np.testing.assert_allclose(path(x, 1), (path(x + h) - path(x - h)) / (2 * h), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(path(x, 2), (path(x + h, 1) - path(x - h, 1)) / (2 * h), rtol=1e-4,
+                               atol=1e-4)
