@@ -1,0 +1,1198 @@
+"""Streaming RS-274/NGC interpreter (LinuxCNC dialect) producing canonical :class:`Move` objects.
+
+Internally every length is in millimetres and every angle in degrees. ``cur`` is the position of the
+tool tip in program coordinates (the current G5x system with G92/G52 applied, as LinuxCNC's
+``current_x``); a move's ``end`` is ``cur + g5x + g92`` (the G53 frame, tool length offset not
+applied). LinuxCNC's ``rs274`` trace prints ``cur`` in program units, so
+``end = trace + G5x offset + G92 offset`` (converted to mm) and the spindle-nose position is
+``end + tool_offset``.
+
+The program is read line by line from the file; loops and subroutine calls seek back in it, so memory
+does not grow with the length of the program.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import re
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from modpkm_cnc.errors import GCodeError
+from modpkm_cnc.interpreter import cycles
+from modpkm_cnc.interpreter.expressions import ParseError
+from modpkm_cnc.interpreter.lexer import Block, column, normalize, oword_args, parse
+from modpkm_cnc.interpreter.moves import AXES, Move
+from modpkm_cnc.interpreter.parameters import Parameters
+
+INCH = 25.4
+# LinuxCNC's tolerances (program units) for R-format arcs and for centre-format radius mismatch
+_TOL_R = {False: 0.005, True: 0.0005}                      # mm, inch
+_TOL_ABS = {False: 2 * 0.01 * math.sqrt(2), True: 2 * 0.001 * math.sqrt(2)}
+_TOL_REL = 0.001
+_G83_RAPID_DELTA = 0.010 * INCH  # mm
+
+# G code (times ten) -> modal group, as LinuxCNC's gees[] table
+_G_GROUP: dict[int, int] = {
+    40: 0, 100: 0, 280: 0, 281: 0, 300: 0, 301: 0, 520: 0, 530: 0, 920: 0, 921: 0, 922: 0, 923: 0,
+    0: 1, 10: 1, 20: 1, 30: 1, 730: 1, 800: 1, 810: 1, 820: 1, 830: 1, 850: 1, 860: 1, 870: 1,
+    880: 1, 890: 1,
+    170: 2, 180: 2, 190: 2,
+    900: 3, 910: 3,
+    901: 4, 911: 4,
+    930: 5, 940: 5,
+    200: 6, 210: 6,
+    400: 7,
+    430: 8, 431: 8, 432: 8, 490: 8,
+    980: 10, 990: 10,
+    540: 12, 550: 12, 560: 12, 570: 12, 580: 12, 590: 12, 591: 12, 592: 12, 593: 12,
+    610: 13, 611: 13, 640: 13,
+    970: 14,
+    80: 15,
+}
+_UNSUPPORTED_G: dict[int, str] = {
+    50: "G5 cubic spline", 51: "G5.1 quadratic spline", 52: "G5.2 NURBS", 53: "G5.3 NURBS",
+    70: "G7 lathe diameter mode", 171: "G17.1 UV plane", 181: "G18.1 WU plane", 191: "G19.1 VW plane",
+    330: "G33 spindle synchronized motion", 331: "G33.1 rigid tapping",
+    382: "G38.2 probing", 383: "G38.3 probing", 384: "G38.4 probing", 385: "G38.5 probing",
+    410: "G41 cutter radius compensation", 411: "G41.1 cutter radius compensation",
+    420: "G42 cutter radius compensation", 421: "G42.1 cutter radius compensation",
+    700: "G70 lathe finishing cycle", 710: "G71 lathe roughing cycle", 720: "G72 lathe facing cycle",
+    740: "G74 left-hand tapping cycle", 760: "G76 threading cycle", 840: "G84 tapping cycle",
+    950: "G95 feed per revolution", 960: "G96 constant surface speed",
+    682: "G68.2 tilted work plane", 683: "G68.3 tilted work plane", 684: "G68.4 tilted work plane",
+    690: "G69 tilted work plane cancel",
+}
+_M_GROUP: dict[int, int] = {
+    0: 4, 1: 4, 2: 4, 30: 4, 60: 4,
+    6: 6, 61: 6,
+    3: 7, 4: 7, 5: 7,
+    7: 8, 8: 8, 9: 8,
+    48: 9, 49: 9, 50: 9, 51: 9, 52: 9, 53: 9,
+}
+_UNSUPPORTED_M = {19: "M19 spindle orientation", 98: "M98 subroutine call",
+                  99: "M99 subroutine return", 62: "M62 digital output", 63: "M63 digital output",
+                  64: "M64 digital output", 65: "M65 digital output", 66: "M66 wait on input",
+                  67: "M67 analog output", 68: "M68 analog output", 70: "M70 save modal state",
+                  71: "M71 invalidate modal state", 72: "M72 restore modal state",
+                  73: "M73 save and autorestore modal state"}
+_CYCLES = frozenset((730, 810, 820, 830, 850, 860, 870, 880, 890))
+_AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "a": 3, "b": 4, "c": 5}
+_LINEAR = (True, True, True, False, False, False)
+_PLANES = {170: ("XY", 0, 1, 2, "i", "j", "k"), 180: ("XZ", 2, 0, 1, "k", "i", "j"),
+           190: ("YZ", 1, 2, 0, "j", "k", "i")}
+_COORD_INDEX = {540: 1, 550: 2, 560: 3, 570: 4, 580: 5, 590: 6, 591: 7, 592: 8, 593: 9}
+_SUB_LINE = re.compile(r"/?(?:n[\d.]*)?o(<[^>]*>|\d+)sub")
+
+
+@dataclass(frozen=True)
+class InterpreterOptions:
+    """Options of :func:`interpret`.
+
+    ``tool_table``: tool number -> tool length offsets (X, Y, Z) in mm for G43 H / G43.2; ``None``
+    means every tool has zero offsets (a given table makes unknown tools an error, as LinuxCNC).
+    ``subroutine_path``: extra folders searched for ``o<name> call`` files after the program's own.
+    ``block_delete``: skip lines starting with ``/`` (LinuxCNC's switch, off by default).
+    ``require_program_end``: a program must end with M2/M30 or ``%`` (LinuxCNC's rule).
+    ``parameters``: initial numbered parameters (like a LinuxCNC .var file), program units.
+    """
+
+    tool_table: Mapping[int, tuple[float, float, float]] | None = None
+    subroutine_path: tuple[Path, ...] = ()
+    max_loop_iterations: int = 10_000_000
+    max_call_depth: int = 100
+    block_delete: bool = False
+    require_program_end: bool = True
+    parameters: Mapping[int, float] | None = None
+
+
+def read_tool_table(path: str | os.PathLike) -> dict[int, tuple[float, float, float]]:
+    """Parse a LinuxCNC ``.tbl`` file (``T1 P1 X.. Y.. Z.. D.. ;comment``) -> {tool: (x, y, z)}.
+
+    Values are taken as millimetres (the units of a metric machine's tool table).
+    """
+    from modpkm_cnc.errors import MachineFileError
+
+    table: dict[int, tuple[float, float, float]] = {}
+    name = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise MachineFileError(name, "", f"cannot read tool table: {exc.strerror}") from None
+    for lineno, raw in enumerate(text.splitlines(), 1):
+        body = raw.split(";", 1)[0].strip()
+        if not body:
+            continue
+        fields: dict[str, float] = {}
+        for item in body.split():
+            letter, value = item[0].upper(), item[1:]
+            try:
+                fields[letter] = float(value)
+            except ValueError:
+                raise MachineFileError(name, f"line {lineno}", f"bad field {item!r} (expected e.g. Z12.5)"
+                                       ) from None
+        if "T" not in fields:
+            raise MachineFileError(name, f"line {lineno}", "missing T word (tool number)")
+        table[int(fields["T"])] = (fields.get("X", 0.0), fields.get("Y", 0.0), fields.get("Z", 0.0))
+    return table
+
+
+class _Source:
+    """A program or subroutine file read line by line, with seekable positions."""
+
+    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs")
+
+    def __init__(self, name: str, path: Path | None, data: bytes | None = None) -> None:
+        self.name, self.path = name, path
+        if data is None:
+            try:
+                self._f = open(path, "rb")  # noqa: SIM115 - closed by Interpreter.close
+            except OSError as exc:
+                raise GCodeError(name, 0, 0, f"cannot open program: {exc.strerror}") from None
+        else:
+            self._f = io.BytesIO(data)
+        self.offset = 0
+        self.lineno = 0
+        self.subs: dict[str, tuple[int, int]] | None = None  # sub name -> position after "sub" line
+
+    def readline(self) -> str | None:
+        raw = self._f.readline()
+        if not raw:
+            return None
+        self.offset += len(raw)
+        self.lineno += 1
+        return raw.decode("utf-8", "replace")
+
+    def tell(self) -> tuple[int, int]:
+        return self.offset, self.lineno
+
+    def seek(self, pos: tuple[int, int]) -> None:
+        self._f.seek(pos[0])
+        self.offset, self.lineno = pos
+
+    def index_subs(self) -> dict[str, tuple[int, int]]:
+        """Positions of every ``oNAME sub`` line of the file (scanned once)."""
+        if self.subs is None:
+            here = self.tell()
+            self.seek((0, 0))
+            subs: dict[str, tuple[int, int]] = {}
+            while (raw := self.readline()) is not None:
+                if "o" in raw or "O" in raw:
+                    try:
+                        norm, _ = normalize(raw)
+                    except ParseError:
+                        continue
+                    m = _SUB_LINE.match(norm)
+                    if m:
+                        subs.setdefault(m.group(1).strip("<>"), self.tell())
+            self.subs = subs
+            self.seek(here)
+        return self.subs
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class _Frame:
+    """One subroutine call: where to return, and its open control blocks."""
+
+    __slots__ = ("source", "ret", "name", "blocks", "line")
+
+    def __init__(self, source: _Source, ret: tuple[int, int] | None, name: str, line: int) -> None:
+        self.source, self.ret, self.name, self.line = source, ret, name, line
+        self.blocks: list[list] = []  # [kind, name, position, extra]
+
+
+class _Stop(Exception):
+    """M2/M30 or a closing % reached: the program ends."""
+
+
+class Interpreter:
+    """State machine of one program run; use :func:`interpret`."""
+
+    def __init__(self, source: str | os.PathLike, text: str | None, options: InterpreterOptions) -> None:
+        self.opt = options
+        name = os.fspath(source)
+        path = Path(name)
+        if text is None:
+            self.main = _Source(name, path)
+            self.folder = path.resolve().parent
+        else:
+            self.main = _Source(name, None, text.encode("utf-8"))
+            self.folder = path.resolve().parent if name else Path.cwd()
+        self.sources: dict[Path, _Source] = {}
+        self.src = self.main
+        self.frames: list[_Frame] = [_Frame(self.main, None, "", 0)]
+        self.params = Parameters()
+        self.params.readonly_hook = self._named_system
+        if options.parameters:
+            for k, v in options.parameters.items():
+                self.params.numbered[int(k)] = float(v)
+        self.tools: Mapping[int, tuple[float, float, float]] | None = options.tool_table
+        self.out: list[Move] = []
+        self.line = 0
+        self.raw = ""
+        self.iterations = 0
+        # modal state
+        self.cur = [0.0] * 6
+        self.coord = {i: [0.0] * 6 for i in range(1, 10)}
+        for i in range(1, 10):
+            base = 5201 + 20 * i
+            self.coord[i] = [self.params.numbered.get(base + k, 0.0) for k in range(6)]
+        self.coord_index = 1
+        self.g92 = [self.params.numbered.get(5211 + k, 0.0) if self.params.numbered.get(5210) else 0.0
+                    for k in range(6)]
+        self.off = (0.0,) * 6
+        self._update_offsets()
+        self.tlo = (0.0, 0.0, 0.0)
+        self.inch = False
+        self.scale = 1.0
+        self.absolute = True
+        self.ijk_absolute = False
+        self.plane = 170
+        self.motion: int | None = None  # None: no motion mode yet (LinuxCNC starts in G80)
+        self.feed = 0.0          # program units per minute, or 1/min in inverse time
+        self.inverse = False
+        self.path_mode = "blend"
+        self.p_tol = 0.0
+        self.q_tol = 0.0
+        self.speed = 0.0
+        self.spin = 0            # +1 M3, -1 M4, 0 stopped
+        self.tool = 0
+        self.selected = 0
+        self.retract_r = False   # G99 (R plane) vs G98 (old Z, the default)
+        self.axes: frozenset[str] = frozenset()
+        self.value = 0.0
+        self.value_returned = False
+        self.percent = False
+        self.started = False
+        cycles.reset(self)
+
+    # -- errors -----------------------------------------------------------------------------------
+    def error(self, message: str, pos: int | None = None, col: int | None = None) -> GCodeError:
+        if col is None:
+            col = column(self.raw, pos) if pos is not None else 1
+        return GCodeError(self.src.name, self.line, col, message)
+
+    def word_error(self, block: Block, letter: str, message: str) -> GCodeError:
+        """Error located at a word of ``block`` (re-reads the line for positions on the fast path)."""
+        return self.error(message, self._word_pos(block, letter))
+
+    def _word_pos(self, block: Block, letter: str) -> int | None:
+        if block.pos is None:
+            block = self._reparse(block)
+        if letter in ("g", "m"):
+            return None
+        return block.pos.get(letter) if block.pos else None
+
+    def _reparse(self, block: Block) -> Block:
+        from modpkm_cnc.interpreter.lexer import _parse_slow
+
+        try:
+            return _parse_slow(block.norm, block.comments, self.params)
+        except ParseError:
+            return block
+
+    def code_error(self, block: Block, letter: str, code: int, message: str) -> GCodeError:
+        """Error located at the G or M word with ``code``."""
+        slow = block if block.gpos is not None else self._reparse(block)
+        codes, posl = (slow.g, slow.gpos) if letter == "g" else (slow.m, slow.mpos)
+        pos = posl[codes.index(code)] if posl and code in codes else None
+        return self.error(message, pos)
+
+    # -- offsets ----------------------------------------------------------------------------------
+    def _update_offsets(self) -> None:
+        org = self.coord[self.coord_index]
+        self.off = tuple(o + g for o, g in zip(org, self.g92, strict=True))
+
+    def _set_origin(self, index: int) -> None:
+        old = self.off
+        self.coord_index = index
+        self._update_offsets()
+        self.cur = [c + o - n for c, o, n in zip(self.cur, old, self.off, strict=True)]
+        self.params.numbered[5220] = float(index)
+
+    def _set_g92(self, g92: list[float]) -> None:
+        old = self.off
+        self.g92 = g92
+        self._update_offsets()
+        self.cur = [c + o - n for c, o, n in zip(self.cur, old, self.off, strict=True)]
+
+    def _to_prog(self, k: int, mm: float) -> float:
+        return mm / self.scale if k < 3 else mm
+
+    def _from_prog(self, k: int, value: float) -> float:
+        return value * self.scale if k < 3 else value
+
+    # -- parameters -------------------------------------------------------------------------------
+    def _named_system(self, name: str) -> float | None:
+        n = name[1:]
+        if len(n) == 1 and n in _AXIS_INDEX:
+            k = _AXIS_INDEX[n]
+            return self._to_prog(k, self.cur[k])
+        table = {
+            "line": float(self.line), "metric": float(not self.inch), "imperial": float(self.inch),
+            "absolute": float(self.absolute), "incremental": float(not self.absolute),
+            "inverse_time": float(self.inverse), "units_per_minute": float(not self.inverse),
+            "units_per_rev": 0.0, "coord_system": float(
+                {v: k for k, v in _COORD_INDEX.items()}[self.coord_index]),
+            "plane": float(self.plane), "motion_mode": float(self.motion if self.motion is not None
+                                                             else 800),
+            "feed": self.feed, "rpm": self.speed, "current_tool": float(self.tool),
+            "selected_tool": float(self.selected), "current_pocket": float(self.tool),
+            "selected_pocket": float(self.selected), "tool_offset": float(any(self.tlo)),
+            "retract_r_plane": float(self.retract_r), "retract_old_z": float(not self.retract_r),
+            "ijk_absolute_mode": float(self.ijk_absolute), "spindle_on": float(self.spin != 0),
+            "spindle_cw": float(self.spin > 0), "value": self.value,
+            "value_returned": float(self.value_returned), "call_level": float(len(self.frames) - 1),
+            "task": 0.0, "vmajor": 2.0, "vminor": 9.0, "ccomp": 400.0, "lathe_diameter_mode": 0.0,
+            "lathe_radius_mode": 1.0, "spindle_rpm_mode": 1.0, "spindle_css_mode": 0.0,
+            "speed_override": 1.0, "feed_override": 1.0, "adaptive_feed": 0.0, "feed_hold": 0.0,
+            "remap_level": 0.0,
+        }
+        return table.get(n)
+
+    def _system_params(self) -> None:
+        """Refresh the numbered system parameters that programs read (#5400.., #5420..)."""
+        p = self.params.numbered
+        p[5400] = float(self.tool)
+        for k in range(3):
+            p[5401 + k] = self.tlo[k] / self.scale
+        for k in range(6):
+            p[5420 + k] = self._to_prog(k, self.cur[k])
+        p[5220] = float(self.coord_index)
+
+    def _assign(self, block: Block) -> None:
+        for key, value in block.assigns:
+            if isinstance(key, str):
+                self.params.set_named(key, value)
+            else:
+                self.params.set(key, value)
+                if 5161 <= key <= 5390:
+                    self._param_written(key, value)
+
+    def _param_written(self, key: int, value: float) -> None:
+        """Writing an offset parameter changes the stored offset (as LinuxCNC's G10 would)."""
+        if 5221 <= key <= 5389 and (key - 5221) % 20 < 6:
+            index, k = (key - 5221) // 20 + 1, (key - 5221) % 20
+            self.coord[index][k] = self._from_prog(k, value)
+            if index == self.coord_index:
+                self._set_origin(index)
+
+    # -- moves ------------------------------------------------------------------------------------
+    def _end(self) -> tuple[float, float, float, float, float, float]:
+        c, o = self.cur, self.off
+        return (c[0] + o[0], c[1] + o[1], c[2] + o[2], c[3] + o[3], c[4] + o[4], c[5] + o[5])
+
+    def emit(self, kind: str, **kw) -> None:
+        self.out.append(Move(self.line, kind, self._end(), self.axes, path_mode=self.path_mode,
+                             p_tol=self.p_tol, q_tol=self.q_tol, tool_offset=self.tlo,
+                             feed_mode="inverse_time" if self.inverse else "per_minute", **kw))
+
+    def feed_of(self, start: list[float]) -> float:
+        """Feed of a move from ``start`` to ``cur``: mm/min, or deg/min if only rotary axes move."""
+        if self.inverse:
+            return self.feed
+        c = self.cur
+        if c[0] == start[0] and c[1] == start[1] and c[2] == start[2] and (
+                c[3] != start[3] or c[4] != start[4] or c[5] != start[5]):
+            return self.feed
+        return self.feed * self.scale
+
+    def note_axes(self, words: dict[str, float]) -> None:
+        new = [a.upper() for a in words if a in _AXIS_INDEX and a.upper() not in self.axes]
+        if new:
+            self.axes = self.axes | frozenset(new)
+
+    # -- main loop --------------------------------------------------------------------------------
+    def run(self) -> Iterator[Move]:
+        out = self.out
+        try:
+            while True:
+                raw = self.src.readline()
+                if raw is None:
+                    self._end_of_file()
+                    return
+                self.raw = raw
+                self.line = self.src.lineno
+                try:
+                    self._line(raw)
+                except _Stop:
+                    if out:
+                        yield from out
+                        out.clear()
+                    return
+                if out:
+                    yield from out
+                    out.clear()
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        self.main.close()
+        for s in self.sources.values():
+            s.close()
+
+    def _end_of_file(self) -> None:
+        if len(self.frames) > 1:
+            f = self.frames[-1]
+            raise GCodeError(self.src.name, self.src.lineno, 1,
+                             f"file ended inside subroutine O<{f.name}> (expected 'O<{f.name}> endsub')")
+        if self.frames[-1].blocks:
+            kind, name = self.frames[-1].blocks[-1][:2]
+            raise GCodeError(self.src.name, self.src.lineno, 1,
+                             f"file ended inside O{name} {kind} (expected its end)")
+        if self.opt.require_program_end:
+            raise GCodeError(self.src.name, self.src.lineno + 1, 1,
+                             "File ended with no percent sign or program end (expected M2, M30 or %)")
+
+    def _line(self, raw: str) -> None:
+        try:
+            block = parse(raw, self.params)
+        except ParseError as exc:
+            if not raw.strip():
+                return
+            raise self.error(exc.message, exc.pos) from None
+        if not block.norm or block.norm.strip("\0") == "":
+            return
+        if block.norm == "%":
+            if not self.started:
+                self.started = self.percent = True
+                return
+            raise _Stop
+        self.started = True
+        if block.delete and self.opt.block_delete:
+            return
+        if block.oword is not None:
+            self._control(block)
+            return
+        if block.assigns:
+            self._assign(block)
+        if block.words or block.g or block.m:
+            self._execute(block)
+
+    # -- control flow (O words) -------------------------------------------------------------------
+    def _eval_args(self, block: Block) -> list[float]:
+        ow = block.oword
+        try:
+            return oword_args(block.norm, ow.rest, self.params)
+        except ParseError as exc:
+            raise self.error(exc.message, exc.pos) from None
+
+    def _cond(self, block: Block) -> bool:
+        args = self._eval_args(block)
+        if len(args) != 1:
+            ow = block.oword
+            raise self.error(f"O{ow.name} {ow.keyword} needs one [condition] expression", ow.kpos)
+        return args[0] != 0.0
+
+    def _skip_to(self, name: str, keywords: tuple[str, ...], what: str) -> tuple[str, Block]:
+        """Read lines without executing them until ``oNAME <keyword>``; returns keyword and block."""
+        start_line = self.line
+        while True:
+            raw = self.src.readline()
+            if raw is None:
+                raise GCodeError(self.src.name, start_line, 1,
+                                 f"O{name} {what} has no matching {' / '.join(keywords)}")
+            if "o" not in raw and "O" not in raw:
+                continue
+            try:
+                norm, _ = normalize(raw)
+            except ParseError:
+                continue
+            m = re.match(r"/?(?:n[\d.]*)?o(<[^>]*>|\d+)", norm)
+            if not m or m.group(1).strip("<>").lstrip("0") != name.lstrip("0"):
+                continue
+            self.raw, self.line = raw, self.src.lineno
+            try:
+                block = parse(raw, self.params)
+            except ParseError as exc:
+                # arguments of skipped lines may refer to undefined parameters: read the keyword only
+                kw = norm[m.end():]
+                for k in keywords:
+                    if kw.startswith(k):
+                        b = Block()
+                        b.norm = norm
+                        from modpkm_cnc.interpreter.lexer import OWord
+                        b.oword = OWord(name, k, m.end() + len(k), 0, m.end())
+                        return k, b
+                if any(kw.startswith(k) for k in ("sub", "endsub")):
+                    continue
+                raise self.error(exc.message, exc.pos) from None
+            if block.oword and block.oword.keyword in keywords:
+                return block.oword.keyword, block
+
+    def _loop_back(self, pos: tuple[int, int], name: str) -> None:
+        self.iterations += 1
+        if self.iterations > self.opt.max_loop_iterations:
+            raise self.error(f"loop O{name} exceeded max_loop_iterations={self.opt.max_loop_iterations}"
+                             " (runaway loop?)")
+        self.src.seek(pos)
+
+    def _control(self, block: Block) -> None:
+        ow = block.oword
+        name, kw = ow.name, ow.keyword
+        frame = self.frames[-1]
+        blocks = frame.blocks
+        if kw == "sub":
+            self.src.index_subs()
+            if self.src.subs is not None and name not in self.src.subs:
+                self.src.subs[name] = self.src.tell()
+            self._skip_to(name, ("endsub",), "sub")
+            return
+        if kw in ("endsub", "return"):
+            if len(self.frames) == 1:
+                raise self.error(f"O{name} {kw} outside a subroutine", ow.pos)
+            args = self._eval_args(block)
+            self._return(args[0] if args else None)
+            return
+        if kw == "call":
+            self._call(name, self._eval_args(block), ow)
+            return
+        if kw == "if":
+            blocks.append(["if", name, None, None])
+            if self._cond(block):
+                return
+            while True:
+                k, b = self._skip_to(name, ("elseif", "else", "endif"), "if")
+                if k == "endif":
+                    blocks.pop()
+                    return
+                if k == "else" or self._cond(b):
+                    return
+        if kw in ("elseif", "else"):
+            if not blocks or blocks[-1][:2] != ["if", name]:
+                raise self.error(f"O{name} {kw} without matching O{name} if", ow.pos)
+            self._skip_to(name, ("endif",), kw)
+            blocks.pop()
+            return
+        if kw == "endif":
+            if not blocks or blocks[-1][:2] != ["if", name]:
+                raise self.error(f"O{name} endif without matching O{name} if", ow.pos)
+            blocks.pop()
+            return
+        if kw == "do":
+            blocks.append(["do", name, self.src.tell(), None])
+            return
+        if kw == "while":
+            if blocks and blocks[-1][:2] == ["do", name]:
+                if self._cond(block):
+                    self._loop_back(blocks[-1][2], name)
+                else:
+                    blocks.pop()
+                return
+            here = (self.src.offset - len(self.raw.encode("utf-8")), self.src.lineno - 1)
+            if not (blocks and blocks[-1][:2] == ["while", name]):
+                blocks.append(["while", name, here, None])
+            if not self._cond(block):
+                blocks.pop()
+                self._skip_to(name, ("endwhile",), "while")
+            return
+        if kw == "endwhile":
+            if not blocks or blocks[-1][:2] != ["while", name]:
+                raise self.error(f"O{name} endwhile without matching O{name} while", ow.pos)
+            self._loop_back(blocks[-1][2], name)
+            return
+        if kw == "repeat":
+            args = self._eval_args(block)
+            if len(args) != 1:
+                raise self.error(f"O{name} repeat needs one [count] expression", ow.kpos)
+            count = int(math.floor(args[0] + 0.5))
+            if count <= 0:
+                self._skip_to(name, ("endrepeat",), "repeat")
+                return
+            blocks.append(["repeat", name, self.src.tell(), count])
+            return
+        if kw == "endrepeat":
+            if not blocks or blocks[-1][:2] != ["repeat", name]:
+                raise self.error(f"O{name} endrepeat without matching O{name} repeat", ow.pos)
+            blocks[-1][3] -= 1
+            if blocks[-1][3] > 0:
+                self._loop_back(blocks[-1][2], name)
+            else:
+                blocks.pop()
+            return
+        if kw in ("break", "continue"):
+            for idx in range(len(blocks) - 1, -1, -1):
+                if blocks[idx][1] == name and blocks[idx][0] in ("while", "do", "repeat"):
+                    break
+            else:
+                raise self.error(f"O{name} {kw} outside a loop named O{name}", ow.pos)
+            loop = blocks[idx]
+            del blocks[idx + 1:]
+            end = {"while": "endwhile", "do": "while", "repeat": "endrepeat"}[loop[0]]
+            if kw == "break":
+                blocks.pop()
+                self._skip_to(name, (end,), loop[0])
+            elif loop[0] == "while":
+                self._loop_back(loop[2], name)
+            elif loop[0] == "do":
+                _, b = self._skip_to(name, ("while",), "do")
+                if self._cond(b):
+                    self._loop_back(loop[2], name)
+                else:
+                    blocks.pop()
+            else:
+                loop[3] -= 1
+                if loop[3] > 0:
+                    self._loop_back(loop[2], name)
+                else:
+                    blocks.pop()
+                    self._skip_to(name, ("endrepeat",), "repeat")
+            return
+        raise self.error(f"unsupported O word keyword {kw}", ow.kpos)
+
+    def _find_sub(self, name: str) -> tuple[_Source, tuple[int, int]] | None:
+        for src in (self.src, self.main):
+            subs = src.index_subs()
+            if name in subs:
+                return src, subs[name]
+        if not re.fullmatch(r"[a-z0-9_.\-]+", name) or name.startswith("."):
+            return None
+        for folder in (self.folder, *self.opt.subroutine_path):
+            path = Path(folder) / f"{name}.ngc"
+            if path.is_file():
+                path = path.resolve()
+                src = self.sources.get(path)
+                if src is None:
+                    src = self.sources[path] = _Source(str(path), path)
+                subs = src.index_subs()
+                if name in subs:
+                    return src, subs[name]
+        return None
+
+    def _call(self, name: str, args: list[float], ow) -> None:
+        if len(self.frames) > self.opt.max_call_depth:
+            raise self.error(f"call of O<{name}> exceeds max_call_depth={self.opt.max_call_depth} "
+                             "(runaway recursion?)", ow.pos)
+        found = self._find_sub(name)
+        if found is None:
+            raise self.error(f"Unable to find subroutine O<{name}> (expected 'O<{name}> sub' in this "
+                             f"file or {name}.ngc in the program folder or subroutine_path)", ow.pos)
+        src, pos = found
+        frame = _Frame(src, self.src.tell(), name, self.line)
+        frame.source = self.src
+        self.frames.append(frame)
+        self.params.push_frame(args)
+        self.src = src
+        self.src.seek(pos)
+        self.value_returned = False
+
+    def _return(self, value: float | None) -> None:
+        frame = self.frames.pop()
+        self.params.pop_frame()
+        self.src = frame.source
+        self.src.seek(frame.ret)
+        if value is not None:
+            self.value = value
+            self.params.globals["_value"] = value
+        self.value_returned = value is not None
+        self.params.globals["_value_returned"] = float(self.value_returned)
+
+    # -- one block ----------------------------------------------------------------------------------
+    def _execute(self, block: Block) -> None:
+        words = block.words
+        groups: dict[int, int] = {}
+        for code in block.g:
+            grp = _G_GROUP.get(code)
+            if grp is None:
+                label = f"G{code // 10}" + (f".{code % 10}" if code % 10 else "")
+                if code in _UNSUPPORTED_G:
+                    raise self.code_error(block, "g", code, f"unsupported: {_UNSUPPORTED_G[code]}")
+                raise self.code_error(block, "g", code, f"Unknown G code used: {label}")
+            if grp in groups:
+                raise self.code_error(block, "g", code, "Two G codes used from same modal group")
+            groups[grp] = code
+        mgroups: dict[int, int] = {}
+        if block.m:
+            if len(block.m) > 5:
+                raise self.code_error(block, "m", block.m[5], "Too many M codes on line (at most 5)")
+            for code in block.m:
+                grp = _M_GROUP.get(code)
+                if grp is None:
+                    if code in _UNSUPPORTED_M:
+                        raise self.code_error(block, "m", code, f"unsupported: {_UNSUPPORTED_M[code]}")
+                    raise self.code_error(block, "m", code, f"Unknown M code used: M{code}")
+                if grp in mgroups:
+                    raise self.code_error(block, "m", code, "Two M codes used from same modal group")
+                mgroups[grp] = code
+        for letter in words:
+            if letter not in _KNOWN_WORDS:
+                self._bad_word(block, letter)
+        mode0 = groups.get(0)
+        motion = self._motion_to_be(block, groups, mode0)
+        self._check_words(block, groups, mode0, motion)
+        if words:
+            self.note_axes(words)
+
+        if 5 in groups:
+            inverse = groups[5] == 930
+            if inverse != self.inverse:
+                self.inverse = inverse
+                self.feed = 0.0
+                self.emit("feed_mode")
+        if "f" in words:
+            f = words["f"]
+            if f < 0:
+                raise self.word_error(block, "f", f"Negative F word used: F{f:g}")
+            self.feed = f
+        if "s" in words:
+            s = words["s"]
+            if s < 0:
+                raise self.word_error(block, "s", f"Negative spindle speed used: S{s:g}")
+            self.speed = s
+            if self.spin and 7 not in mgroups:
+                self.emit("spindle", value=self.spin * self.speed)
+        if "t" in words:
+            t = words["t"]
+            if t < 0 or t != math.floor(t):
+                raise self.word_error(block, "t", f"Bad tool number T{t:g} (expected a non-negative integer)")
+            self.selected = int(t)
+        if mgroups:
+            self._m_codes(block, mgroups)
+        if 0 in groups and groups[0] == 40:
+            if "p" not in words:
+                raise self.code_error(block, "g", 40, "Dwell time missing with G4 (expected P seconds)")
+            if words["p"] < 0:
+                raise self.word_error(block, "p", "Negative P word used with G4")
+            self.emit("dwell", value=words["p"])
+        if 2 in groups:
+            self.plane = groups[2]
+        if 6 in groups:
+            inch = groups[6] == 200
+            self.inch, self.scale = inch, (INCH if inch else 1.0)
+        if 8 in groups:
+            self._tool_length(block, groups[8])
+        if 12 in groups:
+            self._set_origin(_COORD_INDEX[groups[12]])
+        if 13 in groups:
+            self._path_control(block, groups[13])
+        if 3 in groups:
+            self.absolute = groups[3] == 900
+        if 4 in groups:
+            self.ijk_absolute = groups[4] == 901
+        if 10 in groups:
+            self.retract_r = groups[10] == 990
+        if mode0 is not None and mode0 not in (40, 530):
+            self._modal0(block, mode0)
+        if motion is not None:
+            self._motion(block, motion, mode0 == 530)
+        if 4 in mgroups:
+            self._stop(mgroups[4])
+
+    def _bad_word(self, block: Block, letter: str) -> None:
+        if letter in "uvw":
+            raise self.word_error(block, letter, f"unsupported: {letter.upper()} axis (only X Y Z A B C)")
+        if letter in "@^":
+            return
+        if letter == "d":
+            raise self.word_error(block, "d", "unsupported: D word (cutter radius compensation)")
+        raise self.word_error(block, letter, f"unsupported: {letter.upper()} word")
+
+    def _motion_to_be(self, block: Block, groups: dict[int, int], mode0: int | None) -> int | None:
+        words = block.words
+        axis = any(a in words for a in "xyzabc")
+        polar = "@" in words or "^" in words
+        covets = mode0 in (100, 280, 300, 520, 920)
+        m1 = groups.get(1)
+        if m1 is not None:
+            if m1 == 800:
+                if (axis or polar) and not covets:
+                    raise self.code_error(block, "g", 800, "Cannot use axis values with G80")
+                if not axis and mode0 in (520, 920):
+                    raise self.code_error(block, "g", mode0, "All axes missing with G52 or G92")
+            else:
+                if covets:
+                    raise self.code_error(block, "g", mode0,
+                                          "Cannot use two G codes that both use axis values")
+                if not axis and not polar and m1 not in (0, 10, 20, 30):
+                    raise self.code_error(block, "g", m1, "All axes missing with motion code")
+            return m1
+        if covets:
+            if not axis and mode0 in (520, 920):
+                raise self.code_error(block, "g", mode0, "All axes missing with G52 or G92")
+            return None
+        if axis or polar:
+            if (self.motion is None or self.motion == 800) and groups.get(8) != 431:
+                letter = next(a for a in "xyzabc@^" if a in words)
+                raise self.word_error(block, letter,
+                                      "Cannot use axis values without a g code that uses them")
+            return None if groups.get(8) == 431 else self.motion
+        if any(k in words for k in "ijk") and self.motion in (20, 30):
+            return self.motion
+        return None
+
+    def _check_words(self, block: Block, groups: dict[int, int], mode0: int | None,
+                     motion: int | None) -> None:
+        words = block.words
+        if not words:
+            return
+        for letter in "ijk":
+            if letter in words and motion not in (20, 30, 870) and groups.get(8) != 431:
+                raise self.word_error(block, letter,
+                                      f"{letter.upper()} word with no G2 or G3 or G87 to use it")
+        if "r" in words and motion not in (20, 30) and motion not in _CYCLES and mode0 != 100:
+            raise self.word_error(block, "r", "R word with no G code that uses it")
+        if "l" in words and motion not in _CYCLES and mode0 != 100:
+            raise self.word_error(block, "l", "L word with no canned cycle or G10 to use it")
+        if "q" in words and motion not in (730, 830) and groups.get(13) != 640 and not (
+                6 in groups or 61 in block.m):
+            if not (mode0 == 100 or 61 in block.m):
+                raise self.word_error(block, "q", "Q word with no G code that uses it")
+        if "p" in words and not (mode0 in (40, 100) or motion in (20, 30, 820, 860, 880, 890)
+                                 or groups.get(13) == 640):
+            raise self.word_error(block, "p", "P word with no G code that uses it")
+        if "h" in words and groups.get(8) not in (430, 432):
+            raise self.word_error(block, "h", "H word with no G43 to use it")
+
+    # -- M codes ------------------------------------------------------------------------------------
+    def _m_codes(self, block: Block, mgroups: dict[int, int]) -> None:
+        if 6 in mgroups:
+            if mgroups[6] == 6:
+                self.tool = self.selected
+                self.emit("tool_change", value=float(self.tool))
+            else:  # M61 Q: set the current tool without a change
+                q = block.words.get("q")
+                if q is None or q < 0 or q != math.floor(q):
+                    raise self.code_error(block, "m", 61, "M61 needs Q with a non-negative tool number")
+                self.tool = self.selected = int(q)
+        if 7 in mgroups:
+            self.spin = {3: 1, 4: -1, 5: 0}[mgroups[7]]
+            self.emit("spindle", value=self.spin * self.speed)
+        if 8 in mgroups:
+            self.emit("coolant", value=float(mgroups[8]))
+
+    def _stop(self, code: int) -> None:
+        if code in (2, 30):
+            self.emit("end", value=float(code))
+            raise _Stop
+        self.emit("pause", value=float(code))
+
+    # -- G codes other than motion ------------------------------------------------------------------
+    def _tool_entry(self, block: Block, h: int, letter: str) -> tuple[float, float, float]:
+        if h == 0:
+            return (0.0, 0.0, 0.0)
+        if self.tools is None:
+            return (0.0, 0.0, 0.0)
+        entry = self.tools.get(h)
+        if entry is None:
+            raise self.word_error(block, letter, f"Requested tool {h} not found in the tool table")
+        return entry
+
+    def _tool_length(self, block: Block, code: int) -> None:
+        words = block.words
+        if code == 490:
+            new = (0.0, 0.0, 0.0)
+        elif code == 431:
+            vals = [words.get(a, 0.0) * self.scale for a in "xyz"]
+            new = (vals[0], vals[1], vals[2])
+        else:
+            h = words.get("h")
+            if h is None:
+                h = float(self.tool)
+            if h < 0 or h != math.floor(h):
+                raise self.word_error(block, "h", f"Bad H word H{h:g} (expected a tool number)")
+            entry = self._tool_entry(block, int(h), "h")
+            if code == 432:
+                new = tuple(a + b for a, b in zip(self.tlo, entry, strict=True))
+            else:
+                new = tuple(entry)
+        old = self.tlo
+        self.tlo = (float(new[0]), float(new[1]), float(new[2]))
+        for k in range(3):
+            self.cur[k] -= self.tlo[k] - old[k]
+        self.emit("tool_offset")
+
+    def _path_control(self, block: Block, code: int) -> None:
+        words = block.words
+        if code == 610:
+            self.path_mode = "exact_stop"
+        elif code == 611:
+            self.path_mode = "exact_path"
+        else:
+            self.path_mode = "blend"
+            p = words.get("p", 0.0)
+            q = words.get("q", p if "p" in words else 0.0)
+            if "q" in words and "p" not in words:
+                raise self.word_error(block, "q", "G64 Q requires a P word")
+            if p < 0 or q < 0:
+                raise self.word_error(block, "p", "G64 P and Q must not be negative")
+            self.p_tol, self.q_tol = p * self.scale, (q * self.scale if "q" in words else 0.0)
+            return
+        self.p_tol = self.q_tol = 0.0
+
+    def _modal0(self, block: Block, code: int) -> None:
+        words = block.words
+        if code == 100:
+            self._g10(block)
+        elif code in (280, 300):
+            self._home(block, code)
+        elif code in (281, 301):
+            base = 5161 if code == 281 else 5181
+            end = self._end()
+            for k in range(6):
+                self.params.numbered[base + k] = self._to_prog(k, end[k] + (self.tlo[k] if k < 3 else 0))
+        elif code in (920, 520):
+            g92 = list(self.g92)
+            for a, k in _AXIS_INDEX.items():
+                if a in words:
+                    v = self._from_prog(k, words[a])
+                    g92[k] = (self.cur[k] + self.g92[k] - v) if code == 920 else v
+            self._set_g92(g92)
+            if code == 920:
+                self.cur = [self._from_prog(k, words[a]) if a in words else self.cur[k]
+                            for a, k in _AXIS_INDEX.items()]
+            self._store_g92(True)
+        elif code == 921:
+            self._set_g92([0.0] * 6)
+            self._store_g92(True)
+        elif code == 922:
+            self._set_g92([0.0] * 6)
+            self.params.numbered[5210] = 0.0
+        elif code == 923:
+            p = self.params.numbered
+            self._set_g92([self._from_prog(k, p.get(5211 + k, 0.0)) for k in range(6)])
+            p[5210] = 1.0
+
+    def _store_g92(self, enabled: bool) -> None:
+        p = self.params.numbered
+        p[5210] = 1.0 if enabled else 0.0
+        for k in range(6):
+            p[5211 + k] = self._to_prog(k, self.g92[k])
+
+    def _g10(self, block: Block) -> None:
+        words = block.words
+        if "l" not in words:
+            raise self.code_error(block, "g", 100, "Line with G10 does not have L1, L2, L10 or L20")
+        ell = words["l"]
+        if "p" not in words:
+            raise self.code_error(block, "g", 100, f"G10 L{ell:g} needs a P word")
+        p = words["p"]
+        if p != math.floor(p):
+            raise self.word_error(block, "p", f"P value not an integer with G10 L{ell:g}")
+        p = int(p)
+        if ell in (2, 20):
+            if not 0 <= p <= 9:
+                raise self.word_error(block, "p", f"P value out of range with G10 L{ell:g} (expected 0..9)")
+            if words.get("r", 0.0) != 0.0:
+                raise self.word_error(block, "r", "unsupported: G10 L2 R (coordinate system rotation)")
+            index = p or self.coord_index
+            org = self.coord[index]
+            for a, k in _AXIS_INDEX.items():
+                if a in words:
+                    v = self._from_prog(k, words[a])
+                    if ell == 2:
+                        org[k] = v
+                    else:
+                        org[k] = self.cur[k] + self.coord[self.coord_index][k] - v
+                    self.params.numbered[5201 + 20 * index + k] = self._to_prog(k, org[k])
+            if index == self.coord_index:
+                self._set_origin(index)
+        elif ell in (1, 10, 11):
+            if ell == 11:
+                raise self.code_error(block, "g", 100, "unsupported: G10 L11")
+            table = dict(self.tools or {})
+            entry = list(table.get(p, (0.0, 0.0, 0.0)))
+            for a, k in (("x", 0), ("y", 1), ("z", 2)):
+                if a in words:
+                    v = words[a] * self.scale
+                    entry[k] = v if ell == 1 else self.cur[k] + self.tlo[k] - v
+            table[p] = (entry[0], entry[1], entry[2])
+            self.tools = table
+        else:
+            raise self.word_error(block, "l", f"unsupported: G10 L{ell:g}")
+
+    def _home(self, block: Block, code: int) -> None:
+        words = block.words
+        start = list(self.cur)
+        self._axis_targets(block, False)
+        self.emit("rapid")
+        base = 5161 if code == 280 else 5181
+        given = [a for a in _AXIS_INDEX if a in words] or list(_AXIS_INDEX)
+        for a in given:
+            k = _AXIS_INDEX[a]
+            home = self._from_prog(k, self.params.numbered.get(base + k, 0.0))
+            self.cur[k] = home - self.off[k] - (self.tlo[k] if k < 3 else 0.0)
+        del start
+        self.emit("rapid")
+
+    # -- motion -------------------------------------------------------------------------------------
+    def _axis_targets(self, block: Block, g53: bool) -> None:
+        words = block.words
+        cur = self.cur
+        scale = self.scale
+        if g53:
+            if not self.absolute:
+                raise self.code_error(block, "g", 530, "Cannot use G53 incremental")
+            for a, k in _AXIS_INDEX.items():
+                if a in words:
+                    v = words[a] * scale if k < 3 else words[a]
+                    cur[k] = v - self.off[k] - (self.tlo[k] if k < 3 else 0.0)
+            return
+        if "@" in words or "^" in words:
+            self._polar(block)
+        if self.absolute:
+            for a, k in _AXIS_INDEX.items():
+                if a in words:
+                    cur[k] = words[a] * scale if k < 3 else words[a]
+        else:
+            for a, k in _AXIS_INDEX.items():
+                if a in words:
+                    cur[k] += words[a] * scale if k < 3 else words[a]
+
+    def _polar(self, block: Block) -> None:
+        words = block.words
+        if self.plane != 170:
+            raise self.word_error(block, "@" if "@" in words else "^",
+                                  "Cannot use polar coordinate except in G17 plane")
+        if "x" in words or "y" in words:
+            raise self.word_error(block, "x" if "x" in words else "y",
+                                  "Cannot specify both polar coordinate and X or Y word")
+        if not self.absolute:
+            raise self.word_error(block, "@" if "@" in words else "^",
+                                  "unsupported: incremental polar coordinates")
+        x, y = self.cur[0] / self.scale, self.cur[1] / self.scale
+        r = words.get("@", math.hypot(x, y))
+        t = math.radians(words["^"]) if "^" in words else math.atan2(y, x)
+        self.cur[0], self.cur[1] = r * math.cos(t) * self.scale, r * math.sin(t) * self.scale
+
+    def _motion(self, block: Block, motion: int, g53: bool) -> None:
+        words = block.words
+        if g53 and motion not in (0, 10):
+            raise self.code_error(block, "g", 530, "Must use G0 or G1 with G53")
+        if motion == 0:
+            self._axis_targets(block, g53)
+            self.emit("rapid")
+        elif motion == 10:
+            if self.inverse:
+                if "f" not in words:
+                    raise self.error("F word missing with inverse time G1 move")
+            elif self.feed == 0.0:
+                raise self.error("Cannot do G1 with zero feed rate")
+            start = list(self.cur)
+            self._axis_targets(block, g53)
+            self.emit("feed", feed=self.feed_of(start))
+        elif motion in (20, 30):
+            self._arc(block, motion)
+        elif motion == 800:
+            cycles.reset(self)
+        else:
+            cycles.run(self, block, motion)
+            return
+        if motion != 800:
+            cycles.reset(self)
+        self.motion = motion
+
+    def _arc(self, block: Block, motion: int) -> None:
+        words = block.words
+        name, i1, i2, i3, o1, o2, o3 = _PLANES[self.plane]
+        letters = "xyz"
+        a1, a2 = letters[i1], letters[i2]
+        if self.inverse:
+            if "f" not in words:
+                raise self.error("F word missing with inverse time arc move")
+        elif self.feed == 0.0:
+            raise self.error("Cannot make arc with zero feed rate")
+        has_r = "r" in words
+        has_ijk = o1 in words or o2 in words
+        if o3 in words:
+            raise self.word_error(block, o3, f"{o3.upper()} word given for arc in {name} plane")
+        if has_r and has_ijk:
+            raise self.word_error(block, "r", "Mixed radius-ijk format for arc")
+        if not has_r and not has_ijk:
+            raise self.error("R, I, J, and K words all missing for arc")
+        if has_r and a1 not in words and a2 not in words:
+            raise self.error(f"{a1.upper()} and {a2.upper()} words missing for arc in {name} plane")
+        turns = 1
+        if "p" in words:
+            p = words["p"]
+            if p != math.floor(p) or p < 1:
+                raise self.word_error(block, "p", f"P value must be a positive integer for arcs, got P{p:g}")
+            turns = int(p)
+        start = list(self.cur)
+        self._axis_targets(block, False)
+        sx, sy = start[i1], start[i2]
+        ex, ey = self.cur[i1], self.cur[i2]
+        scale = self.scale
+        if has_r:
+            cx, cy = self._arc_r(words["r"] * scale, motion, sx, sy, ex, ey, block)
+        else:
+            i, j = words.get(o1, 0.0) * scale, words.get(o2, 0.0) * scale
+            if self.ijk_absolute:
+                cx, cy = i, j
+            else:
+                cx, cy = sx + i, sy + j
+            self._check_radius(cx, cy, sx, sy, ex, ey, a1, a2)
+        o = self.off
+        center_a, center_b = cx + o[i1], cy + o[i2]
+        # Move.center is in the order of the plane's name (XY, XZ, YZ)
+        center = (center_b, center_a) if self.plane == 180 else (center_a, center_b)
+        sign = -1 if motion == 20 else 1
+        self.emit("arc", center=center, plane=name, turns=sign * turns, feed=self.feed_of(start))
+
+    def _arc_r(self, radius: float, motion: int, sx: float, sy: float, ex: float, ey: float,
+               block: Block) -> tuple[float, float]:
+        if ex == sx and ey == sy:
+            raise self.error("Current point same as end point of arc")
+        tol = _TOL_R[self.inch] * self.scale
+        abs_r = abs(radius)
+        mx, my = (ex + sx) / 2.0, (ey + sy) / 2.0
+        half = math.hypot(mx - ex, my - ey)
+        if half - abs_r > tol:
+            raise self.word_error(block, "r", "Arc radius too small to reach end point")
+        if abs_r == 0.0 or half / abs_r > 1 - 1e-12:
+            half = abs_r
+        if (motion == 20 and radius > 0) or (motion == 30 and radius < 0):
+            theta = math.atan2(ey - sy, ex - sx) - math.pi / 2
+        else:
+            theta = math.atan2(ey - sy, ex - sx) + math.pi / 2
+        turn2 = math.asin(half / abs_r) if abs_r else 0.0
+        offset = abs_r * math.cos(turn2)
+        return mx + offset * math.cos(theta), my + offset * math.sin(theta)
+
+    def _check_radius(self, cx: float, cy: float, sx: float, sy: float, ex: float, ey: float,
+                      a1: str, a2: str) -> None:
+        s = self.scale
+        r1 = math.hypot(cx - sx, cy - sy) / s
+        r2 = math.hypot(cx - ex, cy - ey) / s
+        t_abs = _TOL_ABS[self.inch]
+        if r1 < 0.1 * t_abs * 0.01 or r2 < 0.1 * t_abs * 0.01:
+            raise self.error("Zero radius arc")
+        abs_err = abs(r1 - r2)
+        rel_err = abs_err / max(r1, r2)
+        if abs_err > 100 * t_abs or (abs_err > t_abs and rel_err > _TOL_REL):
+            A, B = a1.upper(), a2.upper()
+            raise self.error(
+                "Radius to end of arc differs from radius to start: "
+                f"start=({A}{sx / s:.4f},{B}{sy / s:.4f}) center=({A}{cx / s:.4f},{B}{cy / s:.4f}) "
+                f"end=({A}{ex / s:.4f},{B}{ey / s:.4f}) r1={r1:.4f} r2={r2:.4f} "
+                f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+
+
+_KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
+
+
+def interpret(source: str | os.PathLike, *, text: str | None = None,
+              options: InterpreterOptions | None = None) -> Iterator[Move]:
+    """Interpret an RS-274/NGC program and yield its canonical moves in order.
+
+    ``source`` is the program file (read lazily) or, when ``text`` is given, only the name used in
+    error messages (and whose folder is searched for subroutine files). Raises :class:`GCodeError`
+    (``file:line:col: message``) for every rejected program; moves before the error are yielded.
+    """
+    interp = Interpreter(source, text, options or InterpreterOptions())
+    return _guarded(interp)
+
+
+def _guarded(interp: Interpreter) -> Iterator[Move]:
+    try:
+        yield from interp.run()
+    except GCodeError:
+        raise
+    except RecursionError:
+        raise interp.error("expression nested too deeply") from None
+    except (ValueError, OverflowError, ZeroDivisionError, TypeError, IndexError, KeyError) as exc:
+        raise interp.error(f"cannot interpret this line ({type(exc).__name__}: {exc})") from None
