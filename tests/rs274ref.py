@@ -34,7 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -549,6 +549,8 @@ def compare_rec(ours: Rec, ref: Rec) -> str | None:
             return "feed"
         if not _close(ours.tool_offset, ref.tool_offset, tol):
             return "tool_offset"
+    elif ours.kind in ("end", "pause"):
+        return None  # M2 vs M30, M0 vs M1: the same canonical command
     elif not math.isclose(ours.value, ref.value, rel_tol=1e-6, abs_tol=max(ref.tol, 1e-9) + 1e-9):
         return "value"
     return None
@@ -642,20 +644,22 @@ def _interp_case(script: Path, root: Path) -> Case | None:
 # --------------------------------------------------------------------------------------------------
 
 
-def run_ours(case: Case, max_loop: int | None = None) -> list[object]:
+def our_interpreter() -> tuple[type, Callable[..., Iterator[object]]]:
+    """(InterpreterOptions, interpret) of modpkm_cnc.interpreter."""
+    try:
+        from modpkm_cnc.interpreter import InterpreterOptions, interpret
+    except ImportError:  # the package may not re-export them yet
+        from modpkm_cnc.interpreter.interpreter import InterpreterOptions, interpret
+    return InterpreterOptions, interpret
+
+
+def run_ours(case: Case, require_end: bool = True) -> list[object]:
     """Interpret a case with our interpreter, from the same tool table as rs274 (mm)."""
-    from modpkm_cnc.interpreter import InterpreterOptions, interpret
+    InterpreterOptions, interpret = our_interpreter()
 
-    options = InterpreterOptions(**_option_kwargs(InterpreterOptions, case.tools()))
-    return list(interpret(case.program, options))
-
-
-def _option_kwargs(options_type: type, tools: dict[int, Tool]) -> dict[str, object]:
-    names = getattr(options_type, "__dataclass_fields__", {})
-    kwargs: dict[str, object] = {}
-    if "tool_table" in names:
-        kwargs["tool_table"] = {t.number: (0.0, 0.0, t.z) for t in tools.values()}
-    return kwargs
+    tools = {t.number: (0.0, 0.0, t.z) for t in case.tools().values()}
+    options = InterpreterOptions(tool_table=tools, require_program_end=require_end)
+    return list(interpret(case.program, options=options))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -704,7 +708,7 @@ def evaluate(case: Case) -> Outcome:
     from modpkm_cnc.errors import GCodeError
 
     try:
-        ours = from_ours(run_ours(case))
+        ours = from_ours(run_ours(case, require_end=not ref_run.end_appended))
     except GCodeError as exc:
         return Outcome(case.id, "ours_error", ref=len(ref), detail=str(exc), notes=notes)
     except Exception as exc:  # noqa: BLE001 - anything else escaping the interpreter is a bug
