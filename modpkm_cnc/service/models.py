@@ -29,12 +29,13 @@ class PostOptionsIn(_In):
     """The options of ``post``; ``None`` means the machine's or the planner's default."""
 
     servo_rate: float = Field(1000.0, gt=0, le=20_000, description="Hz")
-    path_tolerance: float | None = Field(None, gt=0, le=100, description="mm")
-    orientation_tolerance: float | None = Field(None, gt=0, le=90, description="deg")
-    feed_override: float = Field(1.0, gt=0, le=10)
-    origin: list[Coordinate] | None = Field(None, min_length=1, max_length=6,
-                                            description="program origin in the machine frame, mm/deg")
-    margin: float | None = Field(None, ge=0, le=1000, description="safety margin to the machine limits")
+    path_tolerance: float | None = Field(None, ge=0, le=100, description="blend tolerance, mm")
+    orientation_tolerance: float | None = Field(None, ge=0, le=90, description="blend tolerance, deg")
+    feed_override: float = Field(1.0, gt=0, le=10, description="factor on programmed feeds")
+    origin: list[Coordinate] | None = Field(None, min_length=3, max_length=3,
+                                            description="program zero X Y Z in the machine frame, mm")
+    margin: float | None = Field(None, ge=0, lt=0.5,
+                                 description="fraction of the actuator limits kept in reserve")
 
 
 class JobIn(_In):

@@ -71,6 +71,9 @@ def check_axes(program_name: str, moves, axes: tuple[str, ...]) -> None:
 class RealPipeline:
     """The postprocessor itself: :mod:`modpkm_cnc.kinematics`, ``interpreter`` and ``planning``."""
 
+    def __init__(self) -> None:
+        self._loaded: dict[str, Any] = {}  # parsed machine files by catalog name
+
     def machines(self) -> tuple[str, ...]:
         from modpkm_cnc.kinematics import list_machines
 
@@ -82,7 +85,9 @@ class RealPipeline:
         # Only catalog names reach load_machine: a request never names a file.
         if name not in self.machines():
             raise ModpkmError(f"unknown machine {name!r}")
-        return load_machine(name)
+        if name not in self._loaded:
+            self._loaded[name] = load_machine(name)
+        return self._loaded[name]
 
     def machine(self, name: str) -> MachineInfo:
         m = self._load(name)

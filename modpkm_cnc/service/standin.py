@@ -138,6 +138,6 @@ def _sample(points: np.ndarray, rate: float) -> tuple[np.ndarray, np.ndarray]:
     """Straight moves between ``points``, 10 ms per mm and >= 50 ms each, sampled at ``rate`` Hz."""
     lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
     knots = np.concatenate([[0.0], np.cumsum(np.maximum(lengths * 0.01, 0.05))])
-    t = np.arange(int(knots[-1] * rate) + 1) / rate
+    t = np.arange(int(np.ceil(knots[-1] * rate)) + 1) / rate  # the last sample holds the end point
     q = np.column_stack([np.interp(t, knots, points[:, j]) for j in range(points.shape[1])])
     return t, q
