@@ -37,7 +37,7 @@ class FakeBiglide:
     def joint_names(self) -> tuple[str, ...]:
         return ("q1", "q2", "q3") if self.rotary else ("q1", "q2")
 
-    def inverse_derivatives(self, poses, d1, d2):
+    def inverse_derivatives(self, poses, d1, d2, check=True):
         poses, d1, d2 = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (poses, d1, d2))
         x, y = poses[:, 0], poses[:, 1]
         fx, fy = np.sqrt(self.L**2 - x**2), np.sqrt(self.L**2 - y**2)

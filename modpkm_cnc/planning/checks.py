@@ -91,11 +91,12 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
 
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, points: int = 3,
-) -> np.ndarray:
-    """Worst |q̇|/vmax or |q̈|/amax per stage (N,) at ``points`` interior points of each stage.
+    amax: np.ndarray, feed_cap, points: int = 3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at ``points`` interior points.
 
-    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i.
+    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. ``feed_cap(s)`` gives
+    the cap on ṡ (mm/s, inf on rapids).
     """
     n = s.size - 1
     f = np.arange(1, points + 1) / (points + 1)
@@ -106,7 +107,9 @@ def stage_ratios(
     _, dq, ddq = space.derivatives(sp)
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
     acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
-    return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+    joint = np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+    feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, points).max(axis=1)
+    return joint, feed
 
 
 @dataclass

@@ -43,7 +43,8 @@ class JointSpace:
         poses = self.poses(s)
         d1 = np.asarray(self.run.evaluate(s, 1), dtype=float)
         d2 = np.asarray(self.run.evaluate(s, 2), dtype=float)
-        q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2)
+        # Strokes and reach were checked densely before planning; skip the per-call stroke check.
+        q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2, check=False)
         return np.asarray(q), np.asarray(dq), np.asarray(ddq)
 
 
@@ -53,9 +54,12 @@ class JointPath(AbstractGeometricPath):
     Derivatives are with respect to sigma: dq/dsigma = scale · dq/ds, d²q/dsigma² = scale² · d²q/ds².
     """
 
-    def __init__(self, space: JointSpace, s0: float, s1: float, scale: float) -> None:
+    def __init__(
+        self, space: JointSpace, s0: float, s1: float, scale: float, end: float | None = None,
+    ) -> None:
         self.space, self.s0, self.s1, self.scale = space, float(s0), float(s1), float(scale)
-        self._interval = np.array([0.0, (self.s1 - self.s0) / self.scale])
+        # ``end`` pins the last sigma exactly (toppra compares the grid ends with path_interval by ==)
+        self._interval = np.array([0.0, (self.s1 - self.s0) / self.scale if end is None else float(end)])
 
     def to_s(self, sigma: np.ndarray) -> np.ndarray:
         return self.s0 + self.scale * np.asarray(sigma, dtype=float)

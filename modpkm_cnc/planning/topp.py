@@ -26,6 +26,7 @@ class PlanOptions:
     """Planner settings (mm, s, rad; ``margin`` and ``feed_override`` are fractions)."""
 
     margin: float = 0.02          # actuator limits are planned at (1 - margin) x the machine values
+    feed_margin: float = 1e-4     # the feed cap is planned at (1 - feed_margin) x the programmed value
     feed_override: float = 1.0    # multiplies the programmed feed cap (not rapids)
     ds_max: float = 2.0           # longest stage, mm of path
     dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
@@ -170,18 +171,21 @@ def solve_stages(
     ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s``; ``amax`` (N+1, nj) or (nj,) the acceleration
     limit, ``xcap`` (N+1,) the bound on ṡ² from :func:`speed_caps`.
     """
-    ls = float(s[-1] - s[0])
     finite = xcap[np.isfinite(xcap)]
     if finite.size == 0 or finite.max() <= 0:
         raise ToppFailure("no finite speed bound on this stretch")
+    # sigma advances by 1 per stage on average and x = (dsigma/dtau)² <= 1. With sigma in [0, 1] instead,
+    # slow feeds on long windows make u = d²sigma/dtau² ~ 1e4 and seidel reports them uncontrollable.
+    stages = s.size - 1
+    ls = float(s[-1] - s[0]) / stages
     vref = float(np.sqrt(finite.max()))
     ts = ls / vref
     sigma = (s - s[0]) / ls
-    sigma[-1] = 1.0
+    sigma[-1] = float(stages)
     amax = np.broadcast_to(amax, dq.shape)
     # sigma and tau scaling: dq/dsigma = Ls·dq/ds, limits per tau: a·Ts², x_sigma = ṡ²·(Ts/Ls)².
     constraint = _ActuatorConstraint(dq * ls, ddq * ls**2, amax * ts**2, np.minimum(xcap / vref**2, 1e8))
-    algo = _ExactTOPPRA([constraint], JointPath(space, s[0], s[-1], ls), gridpoints=sigma,
+    algo = _ExactTOPPRA([constraint], JointPath(space, s[0], s[-1], ls, sigma[-1]), gridpoints=sigma,
                         solver_wrapper="seidel")
     xs = algo.solve((sd_start / vref) ** 2, (sd_end / vref) ** 2)
     xs = np.maximum(xs, 0.0)

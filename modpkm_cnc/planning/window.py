@@ -147,7 +147,13 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
     vtrue = np.asarray(machine.vmax, dtype=float)
     atrue = np.asarray(machine.amax, dtype=float)
     vplan, aplan = vtrue * (1 - opts.margin), atrue * (1 - opts.margin)
-    target = 1 - opts.margin / 2  # the planner's own check keeps half the margin for what it cannot see
+    # The planner's own check keeps half of each margin for what it cannot see between its points.
+    target = 1 - opts.margin / 2
+    feed_target = 1 - opts.feed_margin / 2
+    fplan = 1 - opts.feed_margin
+
+    def feed_cap(s: np.ndarray) -> np.ndarray:
+        return feed_caps(space.run, s, opts.feed_override)
     parts_s, parts_sd, parts_sdd = [], [], []
     carry: _Window | None = None
     g, sd0, solves, solved = 0, 0.0, 0, 0
@@ -166,22 +172,23 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
         s_commit = w.s[c]
         for attempt in range(opts.max_refinements + 1):
             try:
-                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, vplan * w.tight[:, None],
-                                       aplan * w.tight[:, None],
-                                       speed_caps(w.dq, vplan * w.tight[:, None], w.feed), sd0)
+                tight = w.tight[:, None]
+                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, vplan * tight, aplan * tight,
+                                       speed_caps(w.dq, vplan * tight, w.feed * fplan * w.tight), sd0)
             except ToppFailure as exc:
                 raise fail(space.run, file, w.s[0], f"TOPP-RA failed on this stretch: {exc.code}") from exc
             solves, solved = solves + 1, solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            ratios = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], vtrue, atrue,
-                                  opts.check_points_per_stage) / target
-            bad = np.flatnonzero(ratios > 1)
+            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], vtrue, atrue, feed_cap,
+                                       opts.check_points_per_stage)
+            ratios = np.maximum(joint / target, feed / feed_target)
+            bad = np.flatnonzero(ratios > 1 + 1e-9)
             if bad.size == 0:
                 break
             if attempt == opts.max_refinements:
                 k = bad[np.argmax(ratios[bad])]
                 raise fail(space.run, file, w.s[k], f"limits exceeded between gridpoints by "
-                           f"{(ratios[k] * target - 1) * 100:.3g} % after {attempt} refinements")
+                           f"{(ratios[k] - 1) * 100:.3g} % (of the check bound) after {attempt} refinements")
             if attempt < opts.max_refinements // 2:
                 w = _insert_midpoints(space, w, bad, opts.feed_override)
             else:
