@@ -103,8 +103,9 @@ class RealPipeline:
 
         opts = {k: (tuple(v) if isinstance(v, list) else v) for k, v in options.items() if v is not None}
         summary = post(program_name, machine, output, text=text, options=PostOptions(**opts),
-                       progress=progress, cancelled=cancelled)
-        return summary.to_dict()
+                       progress=progress, cancelled=cancelled).to_dict()
+        summary.pop("output", None)  # a path on the server is none of the client's business
+        return summary
 
     def inverse(self, machine: str, poses: np.ndarray) -> np.ndarray:
         return np.asarray(self._load(machine).inverse(poses), dtype=float)
