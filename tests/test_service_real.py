@@ -20,7 +20,8 @@ PROGRAM = "G21 G90 G17\nG0 X0 Y0\nG1 X20 Y10 F1200\nG1 X-20 Y0\nG1 X0 Y-10\nM2\n
 
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
-    with TestClient(create_app(Settings(data_dir=tmp_path_factory.mktemp("real"), workers=1, poll=0.02))) as c:
+    settings = Settings(data_dir=tmp_path_factory.mktemp("real"), workers=1, poll=0.02)
+    with TestClient(create_app(settings)) as c:
         yield c
 
 
