@@ -444,8 +444,11 @@ def normalise(recs: Iterable[Rec]) -> list[Rec]:
     return out
 
 
-def from_ours(moves: Iterable[object]) -> list[Rec]:
-    """Our :class:`Move` stream -> records (inverse-time feeds converted to units/min)."""
+def from_ours(moves: Iterable[object], end: bool = False) -> list[Rec]:
+    """Our :class:`Move` stream -> records (inverse-time feeds converted to units/min).
+
+    ``end`` adds a program end after the last move (where M2 was appended for rs274).
+    """
     recs: list[Rec] = []
     pos: Vec6 = (0.0,) * 6  # type: ignore[assignment]
     for m in moves:
@@ -463,6 +466,8 @@ def from_ours(moves: Iterable[object]) -> list[Rec]:
             pos = end  # type: ignore[assignment]
         elif kind in ("dwell", "tool_change", "pause", "end", "spindle", "coolant"):
             recs.append(Rec(kind, m.line, value=float(m.value)))  # type: ignore[attr-defined]
+    if end:
+        recs.append(Rec("end", recs[-1].where if recs else 0))
     return normalise(recs)
 
 
@@ -534,7 +539,7 @@ def compare_rec(ours: Rec, ref: Rec) -> str | None:
     """Name of the first field in which ``ours`` differs from the reference record, or None."""
     if ours.kind != ref.kind:
         return "kind"
-    tol = ref.tol + POS_TOL
+    tol = max(ref.tol, POS_TOL)
     if ours.kind in MOTION:
         if not _close(ours.end, ref.end, tol):  # type: ignore[arg-type]
             return "end"
@@ -708,7 +713,7 @@ def evaluate(case: Case) -> Outcome:
     from modpkm_cnc.errors import GCodeError
 
     try:
-        ours = from_ours(run_ours(case, require_end=not ref_run.end_appended))
+        ours = from_ours(run_ours(case, require_end=not ref_run.end_appended), end=ref_run.end_appended)
     except GCodeError as exc:
         return Outcome(case.id, "ours_error", ref=len(ref), detail=str(exc), notes=notes)
     except Exception as exc:  # noqa: BLE001 - anything else escaping the interpreter is a bug

@@ -32,7 +32,7 @@ MAX_MOVES = 5_000  # an endless program that keeps moving is fine: the consumer 
 LOOP_BOUND = 1_000  # loop iterations the interpreter may run before it must give up
 SECONDS = 5.0  # per example: anything slower is a hang
 
-FAST = settings(max_examples=60, deadline=None, derandomize=True, database=None,
+FAST = settings(max_examples=200, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 SLOW = settings(max_examples=1500, deadline=None, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
@@ -57,11 +57,9 @@ def alarm(seconds: float) -> Iterator[None]:
 
 
 def _options() -> object:
-    """Options with a small loop bound, whatever the option is called in InterpreterOptions."""
-    options_type = interpreter.InterpreterOptions
-    fields = getattr(options_type, "__dataclass_fields__", {})
-    bound = [name for name in fields if "loop" in name or "iteration" in name]
-    return options_type(**{name: LOOP_BOUND for name in bound})
+    """Small loop and call bounds; no program end required, so that more random programs run through."""
+    return interpreter.InterpreterOptions(max_loop_iterations=LOOP_BOUND, max_call_depth=50,
+                                          require_program_end=False)
 
 
 def check(text: str) -> None:
@@ -73,7 +71,7 @@ def check(text: str) -> None:
         moves = []
         try:
             with alarm(SECONDS):
-                moves = list(islice(interpreter.interpret(path, _options()), MAX_MOVES))
+                moves = list(islice(interpreter.interpret(path, options=_options()), MAX_MOVES))
         except GCodeError as exc:
             assert str(exc), "a GCodeError must say what is wrong"
             assert 0 <= exc.line <= lines + 1, f"error line {exc.line} outside the program ({lines} lines)"
@@ -223,7 +221,7 @@ def test_mutated_real_programs(text: str) -> None:
     check(text)
 
 
-@settings(FAST, max_examples=25)
+@settings(FAST, max_examples=60)
 @given(nested)
 def test_deep_nesting(text: str) -> None:
     check(text)
@@ -240,7 +238,7 @@ def test_unbalanced_and_bad_expressions(text: str) -> None:
     check(text)
 
 
-@settings(FAST, max_examples=40)
+@settings(FAST, max_examples=100)
 @given(huge)
 def test_huge_numbers(text: str) -> None:
     check(text)
@@ -252,7 +250,7 @@ def test_errors_point_at_the_offending_line() -> None:
         path = Path(tmp) / "prog.ngc"
         path.write_text("G21 G90\nG0 X0 Y0\nG1 X[1+ F100\nM2\n")
         with pytest.raises(GCodeError) as info:
-            list(interpreter.interpret(path, _options()))
+            list(interpreter.interpret(path, options=_options()))
     assert info.value.line == 3 and info.value.file.endswith("prog.ngc")
 
 
