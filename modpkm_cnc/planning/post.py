@@ -7,7 +7,8 @@ so memory does not grow with the program.
 
 Frames and units: the program's G53 coordinates (mm, deg) plus ``origin`` (mm, XYZ) are the machine
 frame M; joints are in mm; times in s. The joint stream is on one clock, sample k at k / servo_rate:
-between runs and during dwells the actuators hold their last position.
+between runs and during dwells the actuators hold the exact end pose of the last run, and the stream
+ends on the first tick at or after the end of the program.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ import numpy as np
 
 from modpkm_cnc.errors import Cancelled, GCodeError, PlanningError
 from modpkm_cnc.output import JointStreamWriter
-from modpkm_cnc.planning.checks import SampleReport
 from modpkm_cnc.planning.sampling import new_report, sample_run
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
 from modpkm_cnc.planning.window import plan_run
@@ -179,12 +179,23 @@ def machine_origin(machine: Machine, origin: tuple[float, float, float] | None) 
 
 
 class _Clock:
-    """The global servo clock: emits hold samples so that the stream has every tick exactly once."""
+    """The global servo clock: emits hold samples so that the stream has every tick exactly once, and
+    keeps the peaks of what it wrote (|q̇|, |q̈| and the jerk |Δq̈|/Δt across every boundary)."""
 
-    def __init__(self, writer: JointStreamWriter, rate: float) -> None:
+    def __init__(self, writer: JointStreamWriter, rate: float, joints: int) -> None:
         self.writer, self.rate = writer, rate
         self.next_k = 0        # next tick to write
-        self.q: np.ndarray | None = None  # last written (or first planned) actuator position
+        self.q: np.ndarray | None = None  # position held between runs
+        self.max_vel, self.max_acc, self.max_jerk = np.zeros(joints), np.zeros(joints), np.zeros(joints)
+        self._acc = np.zeros(joints)  # last written acceleration
+
+    def _emit(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        self.writer.write(t, q, qd, qdd)
+        self.max_vel = np.maximum(self.max_vel, np.abs(qd).max(axis=0))
+        self.max_acc = np.maximum(self.max_acc, np.abs(qdd).max(axis=0))
+        jerk = np.abs(np.diff(qdd, axis=0, prepend=self._acc[None])).max(axis=0) * self.rate
+        self.max_jerk = np.maximum(self.max_jerk, jerk)
+        self._acc = qdd[-1]
 
     def hold_until(self, k_end: int) -> None:
         """Write ticks next_k .. k_end - 1 at rest at ``q``."""
@@ -196,7 +207,7 @@ class _Clock:
         zero = np.zeros_like(q)
         for i in range(0, n, 100_000):
             sl = slice(i, i + 100_000)
-            self.writer.write(t[sl], q[sl], zero[sl], zero[sl])
+            self._emit(t[sl], q[sl], zero[sl], zero[sl])
         self.next_k = k_end
 
     def write(self, k0: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
@@ -206,9 +217,12 @@ class _Clock:
         self.hold_until(k0)
         skip = max(self.next_k - k0, 0)
         if skip < t.size:
-            self.writer.write(t[skip:], q[skip:], qd[skip:], qdd[skip:])
+            self._emit(t[skip:], q[skip:], qd[skip:], qdd[skip:])
             self.next_k = k0 + t.size
-            self.q = q[-1]
+
+    def rest_at(self, q: np.ndarray) -> None:
+        """The position held from now on (a run's exact end pose, reached between two ticks)."""
+        self.q = q
 
 
 def post(
@@ -259,7 +273,7 @@ def post(
         "options": dataclasses.asdict(options), "origin": origin.tolist(),
         "modpkm_cnc": _version(), "python": platform.python_version(),
     }
-    samples = new_report(mach)
+    checked = new_report(mach)  # the core's post-check of every planned sample (raises on a violation)
     cond = _Conditioning()
     runs = stops = 0
     length = 0.0
@@ -268,7 +282,7 @@ def post(
     with JointStreamWriter(output, mach.joint_names, options.servo_rate, job=job) as writer:
         writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
         writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
-        clock = _Clock(writer, options.servo_rate)
+        clock = _Clock(writer, options.servo_rate, len(mach.joint_names))
         for item in build_path(moves, axes=mach.axes, options=path_options, source=name):
             check_cancel()
             if isinstance(item, Stop):
@@ -279,14 +293,16 @@ def post(
             plan = plan_run(item, _with_tool(mach, item, tooled), origin, plan_options, file=name)
             cond.update(plan)
             length += item.length
-            for block in sample_run(plan, options.servo_rate, t0=t_end, report=samples):
+            for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
                 check_cancel()
                 clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
             t_end += plan.duration
+            clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
             report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
-        clock.hold_until(int(np.floor(t_end * options.servo_rate + 1e-9)) + 1)
-        summary = _summary(name, mach, str(output), t_end, clock.next_k, options, samples, cond, lines,
-                           runs, stops, length, origin, time.perf_counter() - started)
+        # The stream ends on the first tick at or after the end, at rest on the final pose.
+        clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
+        summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
+                           origin, time.perf_counter() - started)
         report("write", 1.0)
         writer.finish(summary.to_dict())
     return summary
@@ -303,25 +319,25 @@ def _with_tool(machine: Machine, run: Run, cache: dict[float, Machine]) -> Machi
 
 
 def _summary(
-    name: str, machine: Machine, output: str, cycle: float, samples: int, options: PostOptions,
-    report: SampleReport, cond: _Conditioning, lines: int, runs: int, stops: int, length: float,
-    origin: np.ndarray, compute: float,
+    name: str, machine: Machine, output: str, cycle: float, options: PostOptions, clock: _Clock,
+    cond: _Conditioning, lines: int, runs: int, stops: int, length: float, origin: np.ndarray,
+    compute: float,
 ) -> PostSummary:
     vmax, amax = np.asarray(machine.vmax, float), np.asarray(machine.amax, float)
     actuators = tuple(
         ActuatorPeaks(j, float(v), float(vl), float(v / vl), float(a), float(al), float(a / al), float(jk))
-        for j, v, vl, a, al, jk in zip(machine.joint_names, report.max_vel, vmax, report.max_acc, amax,
-                                       report.max_jerk, strict=True)
+        for j, v, vl, a, al, jk in zip(machine.joint_names, clock.max_vel, vmax, clock.max_acc, amax,
+                                       clock.max_jerk, strict=True)
     )
 
     def finite(e: Extreme) -> Extreme:
         return e if np.isfinite(e.value) else Extreme(None, 0)
 
     return PostSummary(
-        program=name, machine=machine.name, output=output, cycle_time_s=float(cycle), samples=int(samples),
+        program=name, machine=machine.name, output=output, cycle_time_s=float(cycle), samples=clock.next_k,
         servo_rate_hz=float(options.servo_rate), actuators=actuators, psi_max=finite(cond.psi_max),
         psi_min=finite(cond.psi_min), kappa_max=finite(cond.kappa_max),
-        max_jerk=float(np.max(report.max_jerk, initial=0.0)), lines=lines, runs=runs, stops=stops,
+        max_jerk=float(np.max(clock.max_jerk, initial=0.0)), lines=lines, runs=runs, stops=stops,
         path_length_mm=float(length), origin=tuple(float(v) for v in origin), compute_time_s=float(compute),
     )
 

@@ -1,0 +1,188 @@
+"""``post`` on small inline programs: options, origin, clock, atomicity, cancel, progress and the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from modpkm_cnc.cli import main
+from modpkm_cnc.errors import Cancelled, GCodeError, ModpkmError, PlanningError
+from modpkm_cnc.kinematics import load_machine
+from modpkm_cnc.output import read_joint_stream, read_metadata
+from modpkm_cnc.planning import PostOptions, PostSummary, post
+from modpkm_cnc.planning.post import default_origin
+
+SQUARE = "G21 G90 G94 G64\nG1 X20 F6000\nG1 Y20\nG1 X0\nG1 Y0\nM2\n"
+
+
+@pytest.fixture(scope="module")
+def biglide3():
+    return load_machine("biglide3")
+
+
+def _post(tmp_path, text, machine="biglide3", name="prog.ngc", **options):
+    out = tmp_path / "out.mcap"
+    summary = post(name, machine, out, text=text, options=PostOptions(**options))
+    return summary, read_joint_stream(out), out
+
+
+def _fk(machine, q):
+    return np.asarray(machine.forward(np.atleast_2d(q)))[0]
+
+
+def test_default_origin_is_the_workspace_centre_on_linear_axes_only():
+    m = load_machine("orthoglide")
+    np.testing.assert_allclose(default_origin(m), (m.workspace_lo + m.workspace_hi) / 2)
+    m5 = load_machine("biglide5")
+    origin = default_origin(m5)
+    assert list(origin[3:]) == [0.0, 0.0]  # rotary axes keep absolute angles
+    np.testing.assert_allclose(origin[:3], ((m5.workspace_lo + m5.workspace_hi) / 2)[:3])
+
+
+def test_stream_starts_at_the_origin_and_ends_where_the_program_ends(tmp_path, biglide3):
+    summary, s, _ = _post(tmp_path, "G21 G90 G94\nG1 X30 Y-10 Z5 F6000\nM2\n", origin=(20.0, 10.0, -30.0))
+    np.testing.assert_allclose(_fk(biglide3, s.q[0]), [20, 10, -30], atol=1e-6)
+    np.testing.assert_allclose(_fk(biglide3, s.q[-1]), [50, 0, -25], atol=1e-6)
+    assert summary.origin == (20.0, 10.0, -30.0)
+    np.testing.assert_array_equal(s.qd[[0, -1]], 0.0)
+
+
+def test_one_clock_without_gaps_or_repeats_at_the_servo_rate(tmp_path):
+    summary, s, _ = _post(tmp_path, "G21 G90 G94\nG1 X10 F3000\nG4 P0.25\nG1 X0 F6000\nM2\n", servo_rate=500.0)
+    np.testing.assert_array_equal(s.t, np.arange(s.t.size) / 500.0)
+    assert summary.samples == s.t.size and summary.servo_rate_hz == 500.0
+    assert s.t[-1] - 1 / 500.0 < summary.cycle_time_s <= s.t[-1]
+    # The dwell: a quarter second at rest (at least 125 ticks with zero velocity in a row).
+    still = np.all(s.qd == 0, axis=1)
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], still.astype(int), [0]]))))[::2]
+    assert runs.max() >= 125
+    assert summary.runs == 2
+
+
+def test_feed_override_slows_a_feed_limited_program(tmp_path):
+    text = "G21 G90 G94\nG1 X100 F600\nM2\n"  # 10 mm/s: the feed, not the actuators, limits
+    slow = _post(tmp_path, text, feed_override=0.5)[0].cycle_time_s
+    fast = _post(tmp_path, text, feed_override=1.0)[0].cycle_time_s
+    assert fast == pytest.approx(10.0, rel=0.02)
+    assert slow == pytest.approx(2 * fast, rel=0.02)
+
+
+def test_summary_is_json_and_consistent(tmp_path, biglide3):
+    summary, s, out = _post(tmp_path, SQUARE)
+    d = json.loads(json.dumps(summary.to_dict(), allow_nan=False))
+    assert d["machine"] == "biglide3" and d["lines"] == 6 and d["program"] == "prog.ngc"
+    assert [a["name"] for a in d["actuators"]] == list(biglide3.joint_names)
+    for a, v, acc in zip(summary.actuators, np.abs(s.qd).max(axis=0), np.abs(s.qdd).max(axis=0), strict=True):
+        assert a.velocity == pytest.approx(v) and a.acceleration == pytest.approx(acc)
+        assert 0 <= a.velocity_fraction <= 1 and 0 <= a.acceleration_fraction <= 1
+    assert summary.max_jerk == pytest.approx(np.abs(np.diff(s.qdd, axis=0)).max() * 1000.0)
+    assert 0.5 <= summary.psi_min.value <= 1 <= summary.psi_max.value <= 2
+    assert summary.psi_max.line in range(2, 6)
+    assert read_metadata(out)["modpkm.summary"] == d
+
+
+def test_text_makes_the_path_only_a_display_name(tmp_path):
+    summary, _, out = _post(tmp_path, SQUARE, name="no/such/dir/shown.ngc")
+    assert summary.program == "no/such/dir/shown.ngc"
+    assert read_metadata(out)["modpkm.job"]["program"] == "no/such/dir/shown.ngc"
+
+
+def test_program_file_is_read_when_no_text(tmp_path):
+    prog = tmp_path / "p.ngc"
+    prog.write_text(SQUARE)
+    summary = post(prog, "biglide3", tmp_path / "o.mcap")
+    assert summary.lines == 6 and (tmp_path / "o.mcap").is_file()
+    with pytest.raises(GCodeError, match="cannot read"):
+        post(tmp_path / "missing.ngc", "biglide3", tmp_path / "o2.mcap")
+
+
+@pytest.mark.parametrize("bad", [
+    {"servo_rate": 0.0}, {"servo_rate": float("nan")}, {"feed_override": -1.0}, {"margin": 0.7},
+    {"path_tolerance": -0.1}, {"origin": (1.0, 2.0)}, {"origin": ("a", 0, 0)},
+])
+def test_bad_options_are_planning_errors(bad):
+    with pytest.raises(PlanningError, match=next(iter(bad))):
+        PostOptions(**bad)
+
+
+def test_failure_leaves_an_existing_output_untouched(tmp_path):
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"previous result")
+    with pytest.raises(PlanningError) as err:
+        post("far.ngc", "biglide3", out, text="G21 G90 G94\nG1 X10 F3000\nG1 X400\nM2\n")
+    assert err.value.line == 3 and "far.ngc:3:" in str(err.value)
+    assert out.read_bytes() == b"previous result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.mcap"]
+
+
+def test_gcode_errors_pass_through_with_their_line(tmp_path):
+    with pytest.raises(GCodeError) as err:
+        post("bad.ngc", "biglide3", tmp_path / "o.mcap", text="G21\nG1 X10 F100\nG1 Q\nM2\n")
+    assert err.value.line == 3
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_rotary_words_on_a_three_axis_machine_are_refused(tmp_path):
+    with pytest.raises(ModpkmError, match=r"5ax\.ngc:2"):
+        post("5ax.ngc", "biglide3", tmp_path / "o.mcap", text="G21 G90 G94\nG1 X10 B10 F1000\nM2\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cancel_raises_and_writes_nothing(tmp_path):
+    calls = []
+
+    def cancelled() -> bool:
+        calls.append(1)
+        return len(calls) > 2
+
+    out = tmp_path / "out.mcap"
+    with pytest.raises(Cancelled):
+        post("p.ngc", "biglide3", out, text=SQUARE, cancelled=cancelled)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_progress_reports_stages_in_order_with_fractions(tmp_path):
+    seen: list[tuple[str, float]] = []
+    post("p.ngc", "biglide3", tmp_path / "o.mcap", text=SQUARE + "", progress=lambda s, f: seen.append((s, f)))
+    stages = [s for s, _ in seen]
+    assert stages[0] == "interpret" and stages[-1] == "write" and "plan" in stages
+    plan = [f for s, f in seen if s == "plan"]
+    assert plan == sorted(plan) and all(0 <= f <= 1 for _, f in seen)
+    assert seen[-1] == ("write", 1.0)
+
+
+def test_tool_length_offset_enters_the_kinematics(tmp_path, biglide3):
+    # G43.1 Z20: the tool is 20 mm longer, so the pivot P must stay 20 mm higher above the same tip.
+    _, s, _ = _post(tmp_path, "G21 G90 G94\nG43.1 Z20\nG1 X10 Z5 F3000\nM2\n")
+    longer = biglide3.with_tool_length(biglide3.tool_length + 20.0)
+    np.testing.assert_allclose(_fk(longer, s.q[-1]), [10, 0, 5], atol=1e-6)
+    np.testing.assert_allclose(_fk(biglide3, s.q[-1]), [10, 0, 25], atol=1e-6)
+
+
+def test_summary_type_is_frozen(tmp_path):
+    summary = _post(tmp_path, SQUARE)[0]
+    assert isinstance(summary, PostSummary)
+    with pytest.raises(AttributeError):
+        summary.samples = 0  # type: ignore[misc]
+
+
+def test_cli_prints_table_or_json_and_errors_without_traceback(tmp_path, capsys):
+    prog = tmp_path / "p.ngc"
+    prog.write_text(SQUARE)
+    out = tmp_path / "o.mcap"
+    assert main(["post", str(prog), "--machine", "biglide3", "-o", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert "cycle time" in table and "q1" in table
+    assert main(["post", str(prog), "--machine", "biglide3", "-o", str(out), "--json",
+                 "--servo-rate", "250", "--origin=-10,0,5", "--feed-override", "0.8"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["servo_rate_hz"] == 250 and d["origin"] == [-10, 0, 5]
+    prog.write_text("G21 G90 G94\nG1 X10 F3000\nG1 X400\nM2\n")
+    assert main(["post", str(prog), "--machine", "biglide3", "-o", str(tmp_path / "x.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert f"{prog}:3:" in err and "Traceback" not in err
+    assert not (tmp_path / "x.mcap").exists()
+    with pytest.raises(SystemExit):
+        main(["post", str(prog), "--machine", "biglide3", "-o", str(out), "--origin", "1,2"])
