@@ -71,7 +71,7 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
         it.cycle_il = current_cc
     old_cc = it.cycle_il
     if it.absolute:
-        da = db = 0.0
+        da = db = dr = dt = 0.0
         r, cc = r_word, cc_word
         aa = words[la] * s if la in words else cur[ia]
         bb = words[lb] * s if lb in words else cur[ib]
@@ -83,6 +83,8 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
     else:
         da = words[la] * s if la in words else 0.0
         db = words[lb] * s if lb in words else 0.0
+        dr = words.get("@", 0.0) * s
+        dt = math.radians(words.get("^", 0.0))
         r = r_word + old_cc
         cc = r + cc_word
         aa, bb = cur[ia], cur[ib]
@@ -125,6 +127,13 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
         for rep in range(reps, 0, -1):
             aa += da
             bb += db
+            if dr or dt:
+                if aa == 0.0 and bb == 0.0:
+                    raise it.error("Incremental motion with polar coordinates is indeterminate when at "
+                                   "the origin")
+                th = math.atan2(bb, aa) + dt
+                rad = math.hypot(bb, aa) + dr
+                aa, bb = rad * math.cos(th), rad * math.sin(th)
             if rep == reps and current_cc > r:
                 _move(it, ia, ib, ic, aa, bb, current_cc, "rapid")
                 _move(it, ia, ib, ic, aa, bb, r, "rapid")

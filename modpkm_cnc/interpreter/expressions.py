@@ -141,7 +141,8 @@ def read_number(s: str, i: int) -> tuple[float, int]:
     """A plain signed decimal number (no exponent, as LinuxCNC)."""
     m = _NUMBER.match(s, i)
     if m is None:
-        raise ParseError(i, f"No digits found where real number should be (found {s[i:i + 8]!r})")
+        junk = re.match(r"[-+.]*", s[i:]).group()
+        raise ParseError(i, f"bad number format (conversion failed) parsing '{junk}'")
     return float(m.group()), m.end()
 
 
@@ -204,17 +205,26 @@ def read_unary(s: str, i: int, params: ParameterSource) -> tuple[float, int]:
             name = fn
             break
     else:
-        raise ParseError(i, f"Unknown operation name {name!r} (expected a function such as sin, abs)")
+        raise ParseError(i, f"Unknown word starting with {s[i]} (expected a number, #parameter, "
+                            "[expression] or function)")
     j = i + len(name)
     if j >= len(s) or s[j] != "[":
         raise ParseError(j, f"Left bracket missing after unary operation name {name.upper()}")
     if name == "exists":
+        if j + 1 >= len(s) or s[j + 1] != "#":
+            raise ParseError(j + 1, "Expected # reading parameter")
         if s.startswith("[#<", j):
-            k = s.find(">]", j)
+            k = s.find(">", j)
             if k < 0:
-                raise ParseError(j, "Named parameter not terminated in EXISTS")
-            return (1.0 if params.exists_named(s[j + 3:k]) else 0.0), k + 2
-        raise ParseError(j, "EXISTS expects a named parameter: EXISTS[#<name>]")
+                raise ParseError(j + 2, "Named parameter not terminated")
+            found = params.exists_named(s[j + 3:k])
+            k += 1
+        else:
+            v, k = read_value(s, j + 2, params)
+            found = 1 <= v <= MAX_PARAMETER  # numbered parameters in range always exist
+        if k >= len(s) or s[k] != "]":
+            raise ParseError(k, "Expected ] reading bracketed parameter")
+        return (1.0 if found else 0.0), k + 1
     v, j = read_expression(s, j, params)
     if name == "atan":
         if j >= len(s) or s[j] != "/":

@@ -25,7 +25,7 @@ from modpkm_cnc.errors import GCodeError
 from modpkm_cnc.interpreter import cycles
 from modpkm_cnc.interpreter.expressions import ParseError
 from modpkm_cnc.interpreter.lexer import Block, column, normalize, oword_args, parse
-from modpkm_cnc.interpreter.moves import AXES, Move
+from modpkm_cnc.interpreter.moves import Move
 from modpkm_cnc.interpreter.parameters import Parameters
 
 INCH = 25.4
@@ -242,10 +242,14 @@ class Interpreter:
         for i in range(1, 10):
             base = 5201 + 20 * i
             self.coord[i] = [self.params.numbered.get(base + k, 0.0) for k in range(6)]
+        self.coord_rot = {i: self.params.numbered.get(5210 + 20 * i, 0.0) for i in range(1, 10)}
         self.coord_index = 1
         self.g92 = [self.params.numbered.get(5211 + k, 0.0) if self.params.numbered.get(5210) else 0.0
                     for k in range(6)]
         self.off = (0.0,) * 6
+        self.rot = 0.0           # XY rotation of the current coordinate system, degrees
+        self.rot_cs = (1.0, 0.0)
+        self.tlo_shift = [0.0, 0.0, 0.0]  # G43/G49 shifts of cur since the last move (see _m_codes)
         self._update_offsets()
         self.tlo = (0.0, 0.0, 0.0)
         self.inch = False
@@ -254,7 +258,8 @@ class Interpreter:
         self.ijk_absolute = False
         self.plane = 170
         self.motion: int | None = None  # None: no motion mode yet (LinuxCNC starts in G80)
-        self.feed = 0.0          # program units per minute, or 1/min in inverse time
+        self.feed = 0.0          # as programmed: units/min, or 1/min in inverse time
+        self.feed_unit = 1.0     # mm per unit when F was read (LinuxCNC converts F once, then)
         self.inverse = False
         self.path_mode = "blend"
         self.p_tol = 0.0
@@ -268,6 +273,7 @@ class Interpreter:
         self.value = 0.0
         self.value_returned = False
         self.percent = False
+        self.resync = False
         self.started = False
         cycles.reset(self)
 
@@ -307,19 +313,42 @@ class Interpreter:
     def _update_offsets(self) -> None:
         org = self.coord[self.coord_index]
         self.off = tuple(o + g for o, g in zip(org, self.g92, strict=True))
+        self.rot = self.coord_rot[self.coord_index]
+        t = math.radians(self.rot)
+        self.rot_cs = (math.cos(t), math.sin(t)) if self.rot else (1.0, 0.0)
+
+    def to_machine(self, p: list[float]) -> tuple[float, float, float, float, float, float]:
+        """Program position -> G53 position: rotate(p + G92, R) + G5x, as LinuxCNC."""
+        if not self.rot:
+            o = self.off
+            return (p[0] + o[0], p[1] + o[1], p[2] + o[2], p[3] + o[3], p[4] + o[4], p[5] + o[5])
+        g, org = self.g92, self.coord[self.coord_index]
+        c, s = self.rot_cs
+        x, y = p[0] + g[0], p[1] + g[1]
+        return (c * x - s * y + org[0], s * x + c * y + org[1], p[2] + g[2] + org[2],
+                p[3] + g[3] + org[3], p[4] + g[4] + org[4], p[5] + g[5] + org[5])
+
+    def to_program(self, e: tuple[float, ...] | list[float]) -> list[float]:
+        """Inverse of :meth:`to_machine`."""
+        g, org = self.g92, self.coord[self.coord_index]
+        q = [e[k] - org[k] for k in range(6)]
+        if self.rot:
+            c, s = self.rot_cs
+            q[0], q[1] = c * q[0] + s * q[1], -s * q[0] + c * q[1]
+        return [q[k] - g[k] for k in range(6)]
 
     def _set_origin(self, index: int) -> None:
-        old = self.off
+        end = self._end()
         self.coord_index = index
         self._update_offsets()
-        self.cur = [c + o - n for c, o, n in zip(self.cur, old, self.off, strict=True)]
+        self.cur = self.to_program(end)
         self.params.numbered[5220] = float(index)
 
     def _set_g92(self, g92: list[float]) -> None:
-        old = self.off
+        end = self._end()
         self.g92 = g92
         self._update_offsets()
-        self.cur = [c + o - n for c, o, n in zip(self.cur, old, self.off, strict=True)]
+        self.cur = self.to_program(end)
 
     def _to_prog(self, k: int, mm: float) -> float:
         return mm / self.scale if k < 3 else mm
@@ -381,13 +410,22 @@ class Interpreter:
             self.coord[index][k] = self._from_prog(k, value)
             if index == self.coord_index:
                 self._set_origin(index)
+        elif 5230 <= key <= 5390 and (key - 5230) % 20 == 0:
+            index = (key - 5230) // 20 + 1
+            self.coord_rot[index] = value
+            if index == self.coord_index:
+                self._set_origin(index)
 
     # -- moves ------------------------------------------------------------------------------------
     def _end(self) -> tuple[float, float, float, float, float, float]:
+        if self.rot:
+            return self.to_machine(self.cur)
         c, o = self.cur, self.off
         return (c[0] + o[0], c[1] + o[1], c[2] + o[2], c[3] + o[3], c[4] + o[4], c[5] + o[5])
 
     def emit(self, kind: str, **kw) -> None:
+        if kind in _MOTION_KINDS:
+            self.tlo_shift[0] = self.tlo_shift[1] = self.tlo_shift[2] = 0.0
         self.out.append(Move(self.line, kind, self._end(), self.axes, path_mode=self.path_mode,
                              p_tol=self.p_tol, q_tol=self.q_tol, tool_offset=self.tlo,
                              feed_mode="inverse_time" if self.inverse else "per_minute", **kw))
@@ -400,7 +438,7 @@ class Interpreter:
         if c[0] == start[0] and c[1] == start[1] and c[2] == start[2] and (
                 c[3] != start[3] or c[4] != start[4] or c[5] != start[5]):
             return self.feed
-        return self.feed * self.scale
+        return self.feed * self.feed_unit
 
     def note_axes(self, words: dict[str, float]) -> None:
         new = [a.upper() for a in words if a in _AXIS_INDEX and a.upper() not in self.axes]
@@ -450,6 +488,16 @@ class Interpreter:
                              "File ended with no percent sign or program end (expected M2, M30 or %)")
 
     def _line(self, raw: str) -> None:
+        if "%" in raw:
+            try:
+                norm, _ = normalize(raw)
+            except ParseError:
+                norm = ""
+            if norm.rstrip("\0") == "%":
+                if not self.started:
+                    self.started = self.percent = True
+                    return
+                raise _Stop
         try:
             block = parse(raw, self.params)
         except ParseError as exc:
@@ -458,7 +506,7 @@ class Interpreter:
             raise self.error(exc.message, exc.pos) from None
         if not block.norm or block.norm.strip("\0") == "":
             return
-        if block.norm == "%":
+        if block.norm.rstrip("\0") == "%":
             if not self.started:
                 self.started = self.percent = True
                 return
@@ -504,7 +552,12 @@ class Interpreter:
             except ParseError:
                 continue
             m = re.match(r"/?(?:n[\d.]*)?o(<[^>]*>|\d+)", norm)
-            if not m or m.group(1).strip("<>").lstrip("0") != name.lstrip("0"):
+            if not m:
+                continue
+            if what == "sub" and norm.startswith("sub", m.end()):
+                self.raw, self.line = raw, self.src.lineno
+                raise self.error("Nested subroutine definition", 0)
+            if m.group(1).strip("<>").lstrip("0") != name.lstrip("0"):
                 continue
             self.raw, self.line = raw, self.src.lineno
             try:
@@ -703,7 +756,11 @@ class Interpreter:
                 if code in _UNSUPPORTED_G:
                     raise self.code_error(block, "g", code, f"unsupported: {_UNSUPPORTED_G[code]}")
                 raise self.code_error(block, "g", code, f"Unknown G code used: {label}")
-            if grp in groups:
+            if grp in groups and groups[grp] != code:
+                if grp == 1 and 800 in (code, groups[1]):
+                    # LinuxCNC lets another motion code cancel a G80 on the same line
+                    groups[1] = code if code != 800 else groups[1]
+                    continue
                 raise self.code_error(block, "g", code, "Two G codes used from same modal group")
             groups[grp] = code
         mgroups: dict[int, int] = {}
@@ -730,15 +787,16 @@ class Interpreter:
 
         if 5 in groups:
             inverse = groups[5] == 930
+            self.feed = 0.0  # LinuxCNC zeroes the feed on every G93/G94
             if inverse != self.inverse:
                 self.inverse = inverse
-                self.feed = 0.0
                 self.emit("feed_mode")
         if "f" in words:
             f = words["f"]
             if f < 0:
                 raise self.word_error(block, "f", f"Negative F word used: F{f:g}")
             self.feed = f
+            self.feed_unit = self.scale  # the units in force when F is read (before G20/G21 of the line)
         if "s" in words:
             s = words["s"]
             if s < 0:
@@ -780,6 +838,13 @@ class Interpreter:
             self._modal0(block, mode0)
         if motion is not None:
             self._motion(block, motion, mode0 == 530)
+        if self.resync:
+            # rs274 re-reads its position after M6 from the canonical layer, which has not seen
+            # the tool length offset changes made since the last move: undo them.
+            self.resync = False
+            for k in range(3):
+                self.cur[k] += self.tlo_shift[k]
+                self.tlo_shift[k] = 0.0
         if 4 in mgroups:
             self._stop(mgroups[4])
 
@@ -852,8 +917,12 @@ class Interpreter:
     def _m_codes(self, block: Block, mgroups: dict[int, int]) -> None:
         if 6 in mgroups:
             if mgroups[6] == 6:
+                if self.spin:
+                    self.spin = 0
+                    self.emit("spindle", value=0.0)
                 self.tool = self.selected
                 self.emit("tool_change", value=float(self.tool))
+                self.resync = True
             else:  # M61 Q: set the current tool without a change
                 q = block.words.get("q")
                 if q is None or q < 0 or q != math.floor(q):
@@ -903,7 +972,9 @@ class Interpreter:
         old = self.tlo
         self.tlo = (float(new[0]), float(new[1]), float(new[2]))
         for k in range(3):
-            self.cur[k] -= self.tlo[k] - old[k]
+            d = self.tlo[k] - old[k]
+            self.cur[k] -= d
+            self.tlo_shift[k] += d
         self.emit("tool_offset")
 
     def _path_control(self, block: Block, code: int) -> None:
@@ -977,10 +1048,11 @@ class Interpreter:
         if ell in (2, 20):
             if not 0 <= p <= 9:
                 raise self.word_error(block, "p", f"P value out of range with G10 L{ell:g} (expected 0..9)")
-            if words.get("r", 0.0) != 0.0:
-                raise self.word_error(block, "r", "unsupported: G10 L2 R (coordinate system rotation)")
             index = p or self.coord_index
             org = self.coord[index]
+            if "r" in words:
+                self.coord_rot[index] = words["r"]
+                self.params.numbered[5210 + 20 * index] = words["r"]
             for a, k in _AXIS_INDEX.items():
                 if a in words:
                     v = self._from_prog(k, words[a])
@@ -1012,10 +1084,12 @@ class Interpreter:
         self.emit("rapid")
         base = 5161 if code == 280 else 5181
         given = [a for a in _AXIS_INDEX if a in words] or list(_AXIS_INDEX)
+        end = list(self._end())
         for a in given:
             k = _AXIS_INDEX[a]
             home = self._from_prog(k, self.params.numbered.get(base + k, 0.0))
-            self.cur[k] = home - self.off[k] - (self.tlo[k] if k < 3 else 0.0)
+            end[k] = home - (self.tlo[k] if k < 3 else 0.0)
+        self.cur = self.to_program(end)
         del start
         self.emit("rapid")
 
@@ -1027,10 +1101,12 @@ class Interpreter:
         if g53:
             if not self.absolute:
                 raise self.code_error(block, "g", 530, "Cannot use G53 incremental")
+            end = list(self._end())
             for a, k in _AXIS_INDEX.items():
                 if a in words:
                     v = words[a] * scale if k < 3 else words[a]
-                    cur[k] = v - self.off[k] - (self.tlo[k] if k < 3 else 0.0)
+                    end[k] = v - (self.tlo[k] if k < 3 else 0.0)
+            self.cur[:] = self.to_program(end)
             return
         if "@" in words or "^" in words:
             self._polar(block)
@@ -1051,12 +1127,16 @@ class Interpreter:
         if "x" in words or "y" in words:
             raise self.word_error(block, "x" if "x" in words else "y",
                                   "Cannot specify both polar coordinate and X or Y word")
-        if not self.absolute:
-            raise self.word_error(block, "@" if "@" in words else "^",
-                                  "unsupported: incremental polar coordinates")
         x, y = self.cur[0] / self.scale, self.cur[1] / self.scale
-        r = words.get("@", math.hypot(x, y))
-        t = math.radians(words["^"]) if "^" in words else math.atan2(y, x)
+        if self.absolute:
+            r = words.get("@", math.hypot(x, y))
+            t = math.radians(words["^"]) if "^" in words else math.atan2(y, x)
+        else:
+            if x == 0.0 and y == 0.0:
+                raise self.word_error(block, "@" if "@" in words else "^", "Incremental motion with "
+                                      "polar coordinates is indeterminate when at the origin")
+            r = math.hypot(x, y) + words.get("@", 0.0)
+            t = math.atan2(y, x) + math.radians(words.get("^", 0.0))
         self.cur[0], self.cur[1] = r * math.cos(t) * self.scale, r * math.sin(t) * self.scale
 
     def _motion(self, block: Block, motion: int, g53: bool) -> None:
@@ -1103,7 +1183,7 @@ class Interpreter:
         if has_r and has_ijk:
             raise self.word_error(block, "r", "Mixed radius-ijk format for arc")
         if not has_r and not has_ijk:
-            raise self.error("R, I, J, and K words all missing for arc")
+            raise self.error("R i j k words all missing for arc")
         if has_r and a1 not in words and a2 not in words:
             raise self.error(f"{a1.upper()} and {a2.upper()} words missing for arc in {name} plane")
         turns = 1
@@ -1126,10 +1206,11 @@ class Interpreter:
             else:
                 cx, cy = sx + i, sy + j
             self._check_radius(cx, cy, sx, sy, ex, ey, a1, a2)
-        o = self.off
-        center_a, center_b = cx + o[i1], cy + o[i2]
+        pc = list(self.cur)
+        pc[i1], pc[i2] = cx, cy
+        mc = self.to_machine(pc)
         # Move.center is in the order of the plane's name (XY, XZ, YZ)
-        center = (center_b, center_a) if self.plane == 180 else (center_a, center_b)
+        center = (mc[i2], mc[i1]) if self.plane == 180 else (mc[i1], mc[i2])
         sign = -1 if motion == 20 else 1
         self.emit("arc", center=center, plane=name, turns=sign * turns, feed=self.feed_of(start))
 
@@ -1173,6 +1254,7 @@ class Interpreter:
 
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
+_MOTION_KINDS = frozenset(("rapid", "feed", "arc"))
 
 
 def interpret(source: str | os.PathLike, *, text: str | None = None,

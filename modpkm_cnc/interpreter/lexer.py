@@ -206,7 +206,7 @@ def _parse_slow(norm: str, comments: tuple[str, ...], params: ParameterSource) -
             raise ParseError(i, "O word is only allowed at the start of a line")
         if c not in WORD_LETTERS:
             if c.isalpha():
-                raise ParseError(i, f"Unknown word starting with {c.upper()}")
+                raise ParseError(i, f"Unknown word starting with {c}")
             raise ParseError(i, f"Bad character used: {c!r}")
         value, i = read_value(s, i + 1, params)
         if c in block.words:
