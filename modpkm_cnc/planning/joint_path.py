@@ -39,13 +39,17 @@ class JointSpace:
 
     def derivatives(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Joint values q (n, nj) and exact dq/ds, d²q/ds² at path parameters ``s`` (n,)."""
+        return self.derivatives_and_tangent(s)[:3]
+
+    def derivatives_and_tangent(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(q, dq/ds, d²q/ds², dx/ds): the joint derivatives and the pose tangent (n, naxes)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         poses = self.poses(s)
         d1 = np.asarray(self.run.evaluate(s, 1), dtype=float)
         d2 = np.asarray(self.run.evaluate(s, 2), dtype=float)
         # Strokes and reach were checked densely before planning; skip the per-call stroke check.
         q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2, check=False)
-        return np.asarray(q), np.asarray(dq), np.asarray(ddq)
+        return np.asarray(q), np.asarray(dq), np.asarray(ddq), d1
 
 
 class JointPath(AbstractGeometricPath):

@@ -70,12 +70,12 @@ def sample_run(
         ks = np.arange(k, min(k + block, k1))
         t = ks / rate
         s, sd, sdd = state_at(plan, t - t0)
-        q, d1, d2 = space.derivatives(s)
+        q, d1, d2, tangent = space.derivatives_and_tangent(s)
         dq = d1 * sd[:, None]
         ddq = d2 * (sd * sd)[:, None] + d1 * sdd[:, None]
         if report is not None:
             run = space.run
-            tip = np.linalg.norm(np.asarray(run.evaluate(s, 1))[:, linear], axis=1) * sd
+            tip = np.linalg.norm(tangent[:, linear], axis=1) * sd
             check_block(report, run, plan.file, s, sd, dq, ddq, 1.0 / rate,
                         feed_cap=feed_caps(run, s, plan.feed_override), tip_speed=tip, prev_acc=prev_acc)
             prev_acc = ddq[-1]

@@ -36,7 +36,7 @@ class PlanOptions:
     lookahead_factor: float = 1.5  # look-ahead >= this x the braking distance from the window's top speed
     max_window_stages: int = 20_000
     check_step: float = 0.5       # pose check spacing before planning, mm
-    check_points_per_stage: int = 3  # interior points per stage of the planner's own limit check
+    check_points_per_stage: int = 2  # interior points per stage of the planner's own limit check
     max_refinements: int = 8
     pose_chunk: int = 100_000     # poses per kinematics call in the dense checks
 

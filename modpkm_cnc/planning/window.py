@@ -158,7 +158,8 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
     carry: _Window | None = None
     g, sd0, solves, solved = 0, 0.0, 0, 0
     while True:
-        extra = opts.window_stages + max(opts.window_stages // 2, 1)
+        held = 0 if carry is None else carry.s.size
+        extra = max(opts.window_stages + max(opts.window_stages // 8, 16) - held, 16)
         while True:
             stop = min(grid.size, g + extra)
             w = _Window.join(carry, _window_arrays(space, grid[g:stop], opts.feed_override))

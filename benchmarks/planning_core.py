@@ -1,0 +1,91 @@
+"""Planning-core benchmark: µs per toppra gridpoint, samples/s, G-code lines/s of plan + sample.
+
+A CAM-like program (short G1 chords along a smooth curve, G64 blending) on a catalog machine, built
+with the real tool path stage, planned with :func:`plan_run` and sampled at 1 kHz with the post-checks.
+
+    python benchmarks/planning_core.py [--machine biglide5] [--lines 5000] [--chord 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from modpkm_cnc.interpreter.moves import Move  # noqa: E402
+from modpkm_cnc.kinematics import load_machine  # noqa: E402
+from modpkm_cnc.path import PathOptions, Run, build_path  # noqa: E402
+from modpkm_cnc.planning.sampling import new_report, sample_run  # noqa: E402
+from modpkm_cnc.planning.topp import PlanOptions  # noqa: E402
+from modpkm_cnc.planning.window import plan_run  # noqa: E402
+
+
+def cam_moves(machine, lines: int, chord: float, feed: float) -> list[Move]:
+    """A rounded-square spiral-ish curve in XY (amplitude well inside a ±100 mm workspace) cut in chords;
+    on 4/5-axis machines the tool also tilts slowly (A, B within ±10°)."""
+    axes = frozenset(machine.axes)
+    t = np.arange(lines) * chord / 60.0
+    r = 60 + 20 * np.sin(0.37 * t)
+    x, y = r * np.cos(t), r * np.sin(t) * 0.8
+    a = 10 * np.sin(0.11 * t) if "A" in machine.axes else 0 * t
+    b = 10 * np.cos(0.13 * t) - 10 if "B" in machine.axes else 0 * t
+    z = 5 * np.sin(0.05 * t) if "Z" in machine.axes else 0 * t
+    moves = [Move(line=1, kind="rapid", end=(x[0], y[0], z[0], a[0], b[0], 0.0), axes=axes)]
+    moves += [Move(line=k + 2, kind="feed", end=(x[k], y[k], z[k], a[k], b[k], 0.0), axes=axes, feed=feed,
+                   path_mode="blend", p_tol=0.01) for k in range(1, lines)]
+    moves.append(Move(line=lines + 2, kind="end"))
+    return moves
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--machine", default="biglide5")
+    ap.add_argument("--lines", type=int, default=5000)
+    ap.add_argument("--chord", type=float, default=0.5, help="mm per G1 line")
+    ap.add_argument("--feed", type=float, default=3000.0, help="mm/min")
+    ap.add_argument("--window", type=int, default=PlanOptions.window_stages)
+    args = ap.parse_args()
+    machine = load_machine(args.machine)
+    t0 = time.perf_counter()
+    items = list(build_path(cam_moves(machine, args.lines, args.chord, args.feed), axes=machine.axes,
+                            options=PathOptions()))
+    t_path = time.perf_counter() - t0
+    runs = [r for r in items if isinstance(r, Run)]
+    origin = np.zeros(len(machine.axes))
+    opts = PlanOptions(window_stages=args.window)
+    t_plan = t_sample = 0.0
+    samples = gridpoints = solved = 0
+    cycle = 0.0
+    report = new_report(machine)
+    for run in runs:
+        t0 = time.perf_counter()
+        plan = plan_run(run, machine, origin, opts, file="bench.ngc")
+        t1 = time.perf_counter()
+        for block in sample_run(plan, 1000.0, t0=cycle, report=report):
+            samples += block.t.size
+        t_sample += time.perf_counter() - t1
+        t_plan += t1 - t0
+        gridpoints += plan.gridpoints
+        solved += plan.solved_gridpoints
+        cycle += plan.duration
+    total = t_plan + t_sample
+    print(f"machine {args.machine}: {args.lines} lines, {len(runs)} runs, path {t_path:.2f} s (not counted)")
+    print(f"cycle time {cycle:.3f} s, {gridpoints} gridpoints ({gridpoints / args.lines:.2f} per line), "
+          f"{solved} solved with windows/refinements ({solved / gridpoints:.2f}x)")
+    print(f"plan   {t_plan:.3f} s = {t_plan / solved * 1e6:.1f} µs per solved gridpoint "
+          f"(checks, kinematics and windows included)")
+    print(f"sample {t_sample:.3f} s for {samples} samples = {samples / t_sample:,.0f} samples/s "
+          f"(post-checked)")
+    print(f"plan + sample: {args.lines / total:,.0f} lines/s; peaks: velocity {report.vel_ratio:.4f}, "
+          f"acceleration {report.acc_ratio:.4f} of the limits, jerk {report.max_jerk.max():.3g}, "
+          f"feed ratio {report.max_feed_ratio:.6f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
