@@ -354,7 +354,8 @@ class _Reader:
         provided = [*module.AXES, *(["Z"] if serial else []), *(ROTATION_KINDS[r_kind][0] if r_kind else [])]
         expected = tuple(a for a in AXIS_ORDER if a in provided)
         if axes != expected:
-            parts = [t_kind, *(["serial axis"] if serial else []), *([f"{r_kind} rotation"] if r_kind else [])]
+            parts = [t_kind, *(["serial axis"] if serial else []),
+                     *([f"{r_kind} rotation"] if r_kind else [])]
             raise self.fail("machine.axes", f"expected {list(expected)} for {' + '.join(parts)}, "
                             f"got {list(axes)}")
         if t_kind == "biglide":
