@@ -4,17 +4,21 @@ A blend replaces the last ``d`` of the incoming piece and the first ``d`` of the
 ``d`` in tip millimetres on both sides) by a quintic over T = 2d that matches pose, first and second
 derivatives of both neighbours: position, tangent and curvature continuous in all axes.
 
-Deviation is measured in the scaled pose space where the tip coordinates are divided by the position
-tolerance P (mm) and the rotary ones by the orientation tolerance (deg): a blend is accepted when every
-blend point lies within distance 1 of the programmed path there. That implies both tip distance <= P and
-orientation distance <= the orientation tolerance at one and the same programmed point.
+Two deviations are bounded, both as a fraction of their tolerance:
 
-* Line-line corners: the blend is ``V + d (alpha w1 + beta w2)`` (``quintic_unit_shape``), so its scaled
-  deviation is exactly ``d * delta1`` with ``delta1`` the deviation of the d = 1 shape from the two
-  straight neighbours (closest points in closed form); d = margin / delta1.
+* position: the distance (mm) of the blend's tool tip from the programmed tip path, at most P (G64 P, or
+  the default path tolerance), as LinuxCNC defines G64 P;
+* orientation: the rotary axes (deg) of the blend against the programmed orientation at the same path
+  parameter, i.e. the rotary values the program interpolates linearly with the tip's progress; at most
+  the orientation tolerance. The blend spans exactly the 2d of path parameter it replaces, so "the same
+  parameter" is well defined.
+
+* Line-line corners: the blend is ``V + d (alpha w1 + beta w2)`` (``quintic_unit_shape``), so both
+  deviations are exactly ``d`` times those of the d = 1 shape (closest points on the straight
+  neighbours in closed form); d = margin / that.
 * Corners with an arc or helix: start from the tangent-line size, then verify densely against the true
-  neighbours (distance to their chords plus the chord sagitta, an upper bound of the distance to the
-  curve) and shrink until the check passes.
+  neighbours (tip distance to their chords plus the chord sagitta, an upper bound of the distance to the
+  curve; orientation at the same parameter, exact) and shrink until the check passes.
 """
 
 from __future__ import annotations
@@ -91,22 +95,22 @@ def classify(base: CircLin, L: np.ndarray, rot_only: np.ndarray, exact_path: np.
     if cand.size == 0:
         return Junctions(kind, reason, d)
 
-    scale = np.zeros((cand.size, base.D.shape[1]))
-    scale[:, tip] = 1.0 / P[cand, None]
-    scale[:, rot] = 1.0 / max(otol, 1e-12)
+    tscale = 1.0 / P[cand]
+    rscale = 1.0 / max(otol, 1e-12)
     dmax = max_fraction * np.minimum(L[cand], L[cand + 1])
     dc = np.empty(cand.size)
     okc = np.empty(cand.size, dtype=bool)
     for lo in range(0, cand.size, _CHUNK):
         sl = slice(lo, lo + _CHUNK)
-        dc[sl], okc[sl] = _line_line_size(w1[cand[sl]], w2[cand[sl]], scale[sl], tip)
+        dc[sl], okc[sl] = _line_line_size(w1[cand[sl]], w2[cand[sl]], tscale[sl], rscale, tip, rot)
     dc = np.minimum(dc, dmax)
     curved = (base.R[cand] > 0) | (base.R[cand + 1] > 0)
     if curved.any():
         ci = np.flatnonzero(curved)
         for lo in range(0, ci.size, _CHUNK // 8):
             sel = ci[lo:lo + _CHUNK // 8]
-            dc[sel], okc[sel] = _verify_shrink(base, L, cand[sel], dc[sel], scale[sel], tip)
+            dc[sel], okc[sel] = _verify_shrink(base, L, cand[sel], dc[sel], tscale[sel], rscale, tip,
+                                                rot)
     okc &= dc >= _D_MIN
     kind[cand[okc]] = BLEND
     d[cand[okc]] = dc[okc]
@@ -115,16 +119,22 @@ def classify(base: CircLin, L: np.ndarray, rot_only: np.ndarray, exact_path: np.
     return Junctions(kind, reason, d)
 
 
-def _line_line_size(w1: np.ndarray, w2: np.ndarray, scale: np.ndarray, tip: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Largest d within tolerance for straight neighbours with directions w1, w2 (c, n), and whether the
-    blend keeps a usable tip speed."""
+def _line_line_size(w1: np.ndarray, w2: np.ndarray, tscale: np.ndarray, rscale: float, tip: np.ndarray,
+                    rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest d within tolerance for straight neighbours with directions w1, w2 (c, n) (tip deviation
+    scaled by ``tscale`` (c,) = 1/P, orientation by ``rscale`` = 1/tolerance), and whether the blend keeps
+    a usable tip speed."""
     X = _ALPHA[None, :, None] * w1[:, None, :] + _BETA[None, :, None] * w2[:, None, :]  # (c, K, n), d = 1
-    x = X * scale[:, None, :]
-    dist = np.minimum(_seg_dist(x, -w1 * scale), _seg_dist(x, w2 * scale))
-    delta1 = dist.max(axis=1)
-    d = _MARGIN / np.maximum(delta1, 1e-300)
-    vt = 0.5 * (_DALPHA[None, :, None] * w1[:, None, tip] + _DBETA[None, :, None] * w2[:, None, tip])
+    xt, w1t, w2t = X[:, :, tip], w1[:, tip], w2[:, tip]
+    dtip = np.minimum(_seg_dist(xt, -w1t), _seg_dist(xt, w2t)).max(axis=1) * tscale
+    delta = dtip
+    if rot.size:
+        prog = (2 * _K - 1)[None, :, None] * np.where((_K < 0.5)[None, :, None], w1[:, None, rot],
+                                                        w2[:, None, rot])
+        drot = np.linalg.norm(X[:, :, rot] - prog, axis=2).max(axis=1) * rscale
+        delta = np.maximum(delta, drot)
+    d = _MARGIN / np.maximum(delta, 1e-300)
+    vt = 0.5 * (_DALPHA[None, :, None] * w1t[:, None, :] + _DBETA[None, :, None] * w2t[:, None, :])
     ok = np.linalg.norm(vt, axis=2).min(axis=1) >= _MIN_TIP_SPEED
     return d, ok
 
@@ -144,10 +154,10 @@ def blend_coefficients(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarra
                           circlin_eval(out, us, 0), circlin_eval(out, us, 1), circlin_eval(out, us, 2), 2 * d)
 
 
-def deviation(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, scale: np.ndarray,
-              tip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Upper bound of the scaled deviation of the blends at junctions j from the true neighbours, and the
-    smallest tip speed |d tip/ds| along each blend."""
+def deviation(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, tscale: np.ndarray,
+              rscale: float, tip: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Upper bound of the deviation (fraction of tolerance, see the module doc) of the blends at
+    junctions j from the true neighbours, and the smallest tip speed |d tip/ds| along each blend."""
     b = j.size
     coef = blend_coefficients(base, L, j, d)
     T = 2 * d
@@ -156,6 +166,7 @@ def deviation(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, scale:
     rep = np.repeat(np.arange(b), _KV)
     X = quintic_eval(coef[rep], T[rep], uu, 0).reshape(b, _KV, -1)
     V = quintic_eval(coef[rep], T[rep], uu, 1).reshape(b, _KV, -1)
+    # Tip: distance to the chords of the neighbours sampled over the 2d next to the corner.
     sm = np.linspace(0.0, 1.0, _MV)
     side = 2 * d  # d <= L / 2, so [L - 2d, L] and [0, 2d] lie on the pieces
     u_in = (L[j] - side)[:, None] + sm[None, :] * side[:, None]
@@ -163,29 +174,40 @@ def deviation(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, scale:
     rm = np.repeat(np.arange(b), _MV)
     Y1 = circlin_eval(base.take(j[rm]), u_in.ravel(), 0).reshape(b, _MV, -1)
     Y2 = circlin_eval(base.take(j[rm] + 1), u_out.ravel(), 0).reshape(b, _MV, -1)
-    Y = np.concatenate([Y1, Y2], axis=1) * scale[:, None, :]
+    Y = np.concatenate([Y1, Y2], axis=1)[:, :, tip]
     A, B = Y[:, :-1], Y[:, 1:]
-    x = X * scale[:, None, :]
-    g = B - A                                                          # (b, S, n)
+    x = X[:, :, tip]
+    g = B - A                                                          # (b, S, 3)
     gg = np.maximum(np.einsum("bsn,bsn->bs", g, g), 1e-300)
-    rel = x[:, :, None, :] - A[:, None, :, :]                          # (b, K, S, n)
+    rel = x[:, :, None, :] - A[:, None, :, :]                          # (b, K, S, 3)
     sig = np.clip(np.einsum("bksn,bsn->bks", rel, g) / gg[:, None, :], 0.0, 1.0)
     dist = np.linalg.norm(rel - sig[..., None] * g[:, None, :, :], axis=3).min(axis=2)
     # A chord of a circle of radius R over arc h stays within h²/(8R) = kappa h²/8 of it.
     h = side / (_MV - 1)
     kap = np.maximum(base.R[j] * base.om[j] ** 2, base.R[j + 1] * base.om[j + 1] ** 2)
-    sag = kap * h**2 / 8 * scale[:, tip].max(axis=1)
+    dev = (dist.max(axis=1) + kap * h**2 / 8) * tscale
+    if rot.size:
+        # Orientation: the programmed pose at the same parameter, exactly.
+        first = uu < np.repeat(d, _KV)
+        prog = np.empty((b * _KV, base.D.shape[1]))
+        jj = j[rep]
+        if first.any():
+            prog[first] = circlin_eval(base.take(jj[first]), (L[jj] - d[rep] + uu)[first], 0)
+        if (~first).any():
+            prog[~first] = circlin_eval(base.take(jj[~first] + 1), (uu - d[rep])[~first], 0)
+        drot = np.linalg.norm(X[:, :, rot] - prog.reshape(b, _KV, -1)[:, :, rot], axis=2).max(axis=1)
+        dev = np.maximum(dev, drot * rscale)
     speed = np.linalg.norm(V[:, :, tip], axis=2).min(axis=1)
-    return dist.max(axis=1) + sag, speed
+    return dev, speed
 
 
-def _verify_shrink(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, scale: np.ndarray,
-                   tip: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _verify_shrink(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray, tscale: np.ndarray,
+                   rscale: float, tip: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     d = d.copy()
     ok = np.zeros(j.size, dtype=bool)
     todo = np.arange(j.size)
     for _ in range(16):
-        dev, speed = deviation(base, L, j[todo], d[todo], scale[todo], tip)
+        dev, speed = deviation(base, L, j[todo], d[todo], tscale[todo], rscale, tip, rot)
         good = dev <= _MARGIN
         ok[todo[good]] = speed[good] >= _MIN_TIP_SPEED
         bad = todo[~good]
