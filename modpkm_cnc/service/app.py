@@ -98,6 +98,16 @@ def _lock(data_dir: Path):
     return f
 
 
+def _warm_up(pipeline: Pipeline) -> None:
+    """Import the stages and read the catalog now, so that the first requests do not pay for it."""
+    try:
+        names = pipeline.machines()
+        if names:
+            pipeline.check_program("warm-up.ngc", "", names[0])
+    except ModpkmError as exc:
+        log.warning("pipeline warm-up: %s", exc)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The application; the store, recovery and the workers start with its lifespan."""
     settings = settings or Settings()
@@ -119,7 +129,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               settings.workers, max_attempts=settings.max_attempts,
                               cancel_grace=settings.cancel_grace)
             pool.start()
-        app.state.s = _State(settings, store, load_pipeline(settings.pipeline), data / "results", pool,
+        pipeline = load_pipeline(settings.pipeline)
+        await run_in_threadpool(_warm_up, pipeline)
+        app.state.s = _State(settings, store, pipeline, data / "results", pool,
                              threading.BoundedSemaphore(settings.checks))
         try:
             yield
