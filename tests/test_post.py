@@ -50,7 +50,8 @@ def test_stream_starts_at_the_origin_and_ends_where_the_program_ends(tmp_path, b
 
 
 def test_one_clock_without_gaps_or_repeats_at_the_servo_rate(tmp_path):
-    summary, s, _ = _post(tmp_path, "G21 G90 G94\nG1 X10 F3000\nG4 P0.25\nG1 X0 F6000\nM2\n", servo_rate=500.0)
+    text = "G21 G90 G94\nG1 X10 F3000\nG4 P0.25\nG1 X0 F6000\nM2\n"
+    summary, s, _ = _post(tmp_path, text, servo_rate=500.0)
     np.testing.assert_array_equal(s.t, np.arange(s.t.size) / 500.0)
     assert summary.samples == s.t.size and summary.servo_rate_hz == 500.0
     assert s.t[-1] - 1 / 500.0 < summary.cycle_time_s <= s.t[-1]
@@ -145,7 +146,7 @@ def test_cancel_raises_and_writes_nothing(tmp_path):
 
 def test_progress_reports_stages_in_order_with_fractions(tmp_path):
     seen: list[tuple[str, float]] = []
-    post("p.ngc", "biglide3", tmp_path / "o.mcap", text=SQUARE + "", progress=lambda s, f: seen.append((s, f)))
+    post("p.ngc", "biglide3", tmp_path / "o.mcap", text=SQUARE, progress=lambda s, f: seen.append((s, f)))
     stages = [s for s, _ in seen]
     assert stages[0] == "interpret" and stages[-1] == "write" and "plan" in stages
     plan = [f for s, f in seen if s == "plan"]
