@@ -49,6 +49,7 @@ def test_post_job_end_to_end(client, tmp_path):
     job = wait(client, r.headers["location"])
     assert job["state"] == "succeeded", job["error"]
     assert set(job["progress"]["stages"]) >= {"interpret", "write"}
+    assert all(v == 1.0 for v in job["progress"]["stages"].values())
     assert "output" not in job["summary"]  # no server path leaks
     path = tmp_path / "r.mcap"
     path.write_bytes(client.get(f"{r.headers['location']}/result.mcap").content)

@@ -38,13 +38,14 @@ def _free_port() -> int:
 class Server:
     """One server process group; ``kill()`` is ``kill -9`` of the server and every worker."""
 
-    def __init__(self, data_dir: Path, workers: int = 1, *extra: str, env: dict | None = None) -> None:
+    def __init__(self, data_dir: Path, workers: int = 1, *, pipeline: str | None = STANDIN,
+                 env: dict | None = None) -> None:
         self.data_dir, self.port = data_dir, _free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.log = open(data_dir.parent / f"{data_dir.name}-server-{self.port}.log", "w")  # noqa: SIM115
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "modpkm_cnc", "serve", "--port", str(self.port), "--data-dir",
-             str(data_dir), "--workers", str(workers), "--pipeline", STANDIN, *extra],
+             str(data_dir), "--workers", str(workers), *(["--pipeline", pipeline] if pipeline else [])],
             cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
             stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True,
         )
@@ -177,6 +178,24 @@ def test_kill_9_during_a_job_loses_nothing(tmp_path):
         assert leftovers == []
     finally:
         second.kill()
+
+
+@pytest.mark.slow
+def test_real_postprocessor_over_http(tmp_path):
+    pytest.importorskip("modpkm_cnc.planning.post", reason="the planning stage is not there yet")
+    s = Server(tmp_path / "data", 1, pipeline=None)  # the default pipeline
+    try:
+        names = {m["name"] for m in s.http.get("/machines").json()}
+        assert "biglide3" in names and "demo-xy" not in names
+        r = s.http.post("/jobs", json={"machine": "biglide3", "program": "G21 G90\nG0 X0 Y0 Z0\n"
+                                       "G1 X10 Y5 Z-2 F900\nG1 X0 Y0 Z0\nM2\n"})
+        assert r.status_code == 202, r.text
+        job = s.wait(r.headers["location"], timeout=60)
+        assert job["state"] == "succeeded", job["error"]
+        lines = s.http.get(f"{r.headers['location']}/stream", params={"block": 1000}).text.splitlines()
+        assert json.loads(lines[-1]) == {"end": True, "count": job["summary"]["samples"]}
+    finally:
+        s.kill()
 
 
 @pytest.mark.slow

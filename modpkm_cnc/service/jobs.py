@@ -68,6 +68,8 @@ class _Reporter:
     def progress(self, stage: str, fraction: float) -> None:
         fraction = min(max(float(fraction), 0.0), 1.0)
         new_stage = stage != self.stage
+        if new_stage:  # stages run one after the other: a new one means the others are done
+            self.stages = dict.fromkeys(self.stages, 1.0)
         self.stage, self.stages[stage] = stage, fraction
         now = time.monotonic()
         if new_stage or fraction >= 1.0 or now - self._written >= PROGRESS_EVERY:
