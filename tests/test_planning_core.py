@@ -147,7 +147,7 @@ def test_coarse_grid_is_refined_until_samples_respect_the_limits():
     m = FakeBiglide()
     # tight arc, a grid far too coarse for it: the planner must refine or tighten, never emit a violation
     run = FakeRun([("arc", (0.0, 0.0), 20.0, 0.0, 2 * np.pi, np.inf, 7)])
-    opts = PlanOptions(ds_max=50.0, dtheta=1.0, margin=0.02)
+    opts = PlanOptions(ds_max=50.0, dtheta=1.0, margin=0.02, min_stages_per_run=1)
     plan = plan_run(run, m, ORIGIN2, opts)
     assert plan.solves > 1
     report = verify_run(plan)

@@ -59,13 +59,26 @@ def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 10
     s_all = dense_parameters(space.run, step)
     for k in range(0, s_all.size, chunk):
         s = s_all[k:k + chunk]
-        try:
-            space.machine.check(space.poses(s))
-        except KinematicsError as exc:
+        exc = _first_error(space.machine, space.poses(s))
+        if exc is not None:
             where = s[min(max(int(exc.index), 0), s.size - 1)]
             unit = f" {exc.unit}" if exc.unit else ""
             raise fail(space.run, file, where, f"{type(exc).__name__}: {exc.what} = {exc.value:.6g}{unit}, "
                        f"bound {exc.bound:.6g}{unit}: {exc}") from exc
+
+
+def _first_error(machine, poses: np.ndarray) -> KinematicsError | None:
+    """The violation at the lowest pose index: ``check`` may report reach over the whole batch before
+    strokes or conditioning, so the poses before a reported index are checked again."""
+    found = None
+    while poses.shape[0]:
+        try:
+            machine.check(poses)
+            return found
+        except KinematicsError as exc:
+            found = exc
+            poses = poses[:max(int(exc.index), 0)]
+    return found
 
 
 def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:

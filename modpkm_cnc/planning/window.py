@@ -49,12 +49,13 @@ def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
     """
     b = piece_breaks(space.run)
     length = np.diff(b)
+    ds_max = min(opts.ds_max, b[-1] / opts.min_stages_per_run)
     counts = np.empty(length.size, dtype=np.int64)
     for k in range(0, length.size, opts.pose_chunk):
         sl = slice(k, k + opts.pose_chunk)
         _, dq, ddq = space.derivatives(0.5 * (b[:-1][sl] + b[1:][sl]))
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
-        n = np.maximum(np.ceil(length[sl] / opts.ds_max), np.ceil(bend * length[sl] / opts.dtheta))
+        n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
     grid = subdivide(b, counts)
     return np.union1d(grid, _end_grading(space, grid, opts))

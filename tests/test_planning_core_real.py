@@ -1,0 +1,167 @@
+"""Planning core on the real catalog machines and the real tool path stage.
+
+The optimality reference is an independent textbook phase-plane integration (forward with the largest,
+backward with the smallest admissible s̈ on a fine grid, take the lower envelope), written here in plain
+numpy, not toppra.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from modpkm_cnc.errors import PlanningError
+from modpkm_cnc.interpreter.moves import Move
+
+kinematics = pytest.importorskip("modpkm_cnc.kinematics")
+path = pytest.importorskip("modpkm_cnc.path")
+
+from modpkm_cnc.planning.joint_path import JointSpace  # noqa: E402
+from modpkm_cnc.planning.sampling import sample_run, verify_run  # noqa: E402
+from modpkm_cnc.planning.topp import PlanOptions  # noqa: E402
+from modpkm_cnc.planning.window import feed_caps, plan_run  # noqa: E402
+
+
+def runs_of(machine, program, **options):
+    start, moves = program
+    items = path.build_path(moves, axes=machine.axes, options=path.PathOptions(**options), start=start)
+    return [r for r in items if isinstance(r, path.Run)]
+
+
+def moves_from(machine, points, kind="feed", feed=600.0, **kw):
+    """(start, moves): G1 (or G0) from the first of ``points`` (rows over the machine axes) through the
+    others, one move per line from line 2 on."""
+    axes = frozenset(machine.axes)
+    full = []
+    for p in points:
+        d = dict(zip(machine.axes, p, strict=True))
+        full.append(tuple(float(d.get(a, 0.0)) for a in ("X", "Y", "Z", "A", "B", "C")))
+    out = [Move(line=k + 2, kind=kind, end=e, axes=axes, feed=feed, **kw) for k, e in enumerate(full[1:])]
+    return full[0], out + [Move(line=len(full) + 1, kind="end")]
+
+
+def bang_bang(distance, v, a):
+    return distance / v + v / a if distance > v * v / a else 2 * np.sqrt(distance / a)
+
+
+def reference_time(space, vmax, amax, override=1.0, n=20_001):
+    """Phase-plane integration on ``n`` points: the time-optimal rest-to-rest time, seconds."""
+    s = np.linspace(0.0, space.length, n)
+    _, dq, ddq = space.derivatives(s)
+    with np.errstate(divide="ignore"):
+        xcap = np.minimum(np.min(vmax / np.abs(dq), axis=1), feed_caps(space.run, s, override)) ** 2
+    ds = np.diff(s)
+
+    def sweep(order, sign):
+        x = np.zeros(n)
+        for i, j in zip(order[:-1], order[1:], strict=True):
+            # bounds on u from -amax <= dq u + ddq x <= amax, per joint
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lo = (-amax - ddq[i] * x[i]) / dq[i]
+                hi = (amax - ddq[i] * x[i]) / dq[i]
+            upper = np.where(dq[i] > 0, hi, np.where(dq[i] < 0, lo, np.inf)).min()
+            lower = np.where(dq[i] > 0, lo, np.where(dq[i] < 0, hi, -np.inf)).max()
+            u = upper if sign > 0 else lower
+            x[j] = min(xcap[j], max(x[i] + 2 * sign * ds[min(i, j)] * u, 0.0))
+        return x
+
+    idx = np.arange(n)
+    x = np.minimum(sweep(idx, 1), sweep(idx[::-1], -1))
+    sd = np.sqrt(x)
+    return float(np.sum(2 * ds / (sd[:-1] + sd[1:])))
+
+
+@pytest.fixture(scope="module")
+def biglide2():
+    return kinematics.load_machine("biglide2")
+
+
+@pytest.fixture(scope="module")
+def biglide5():
+    return kinematics.load_machine("biglide5")
+
+
+def test_rapid_along_y_is_bang_bang_on_the_real_biglide(biglide2):
+    # q2 = y + sqrt(L² - x²) is linear along x = 0: the rest-to-rest time is q2's bang-bang time
+    m = biglide2
+    (run,) = runs_of(m, moves_from(m, [(0, -100), (0, 100)], kind="rapid"))
+    plan = plan_run(run, m, np.zeros(2), PlanOptions(ds_max=0.5))
+    ref = bang_bang(200.0, m.vmax[1] * 0.98, m.amax[1] * 0.98)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+
+
+def test_pure_rotation_matches_the_phase_plane_reference(biglide5):
+    m = biglide5
+    (run,) = runs_of(m, moves_from(m, [(0, 0, 0, 0, 0), (0, 0, 0, 0, 20)], kind="rapid"))
+    assert run.kinds == ("rotary",)
+    plan = plan_run(run, m, np.zeros(5))
+    space = JointSpace(run, m, np.zeros(5))
+    ref = reference_time(space, m.vmax * 0.98, m.amax * 0.98)
+    assert plan.duration == pytest.approx(ref, rel=5e-3)
+    verify_run(plan)
+
+
+def test_blended_program_matches_the_phase_plane_reference(biglide5):
+    m = biglide5
+    pts = [(0, 0, 0, 0, 0), (40, 0, 0, 0, 5), (40, 30, 10, 5, 5), (-20, 50, 0, 10, -5), (-30, -10, 0, 0, 0)]
+    (run,) = runs_of(m, moves_from(m, pts, feed=3000.0), path_tolerance=0.5, stop_rapid_feed=False)
+    plan = plan_run(run, m, np.zeros(5))
+    ref = reference_time(JointSpace(run, m, np.zeros(5)), m.vmax * 0.98, m.amax * 0.98)
+    # the reference uses collocation on a fine grid; TOPP-RA on its coarser grid may only be slower
+    assert plan.duration == pytest.approx(ref, rel=5e-3)
+    report = verify_run(plan)
+    assert report.max_feed_ratio <= 1 + 1e-6
+
+
+def test_windowed_equals_single_solve_on_a_cam_like_path(biglide5):
+    m = biglide5
+    t = np.linspace(0, 2 * np.pi, 400)
+    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
+                           8 * np.cos(t) - 8])
+    (run,) = runs_of(m, moves_from(m, pts, feed=6000.0, p_tol=0.02))
+    single = plan_run(run, m, np.zeros(5), PlanOptions(window_stages=100_000))
+    windowed = plan_run(run, m, np.zeros(5), PlanOptions(window_stages=50))
+    assert windowed.solves > 5 * single.solves
+    assert abs(windowed.duration / single.duration - 1) <= 0.005
+    verify_run(windowed)
+
+
+def test_inverse_time_feed_sets_the_move_time(biglide2):
+    m = biglide2
+    # G93 F0.5: the 100 mm move must take 1 / 0.5 min = 120 s (acceleration is negligible at 0.83 mm/s)
+    (run,) = runs_of(m, moves_from(m, [(0, 0), (100, 0)], feed=0.5, feed_mode="inverse_time"))
+    plan = plan_run(run, m, np.zeros(2))
+    assert plan.duration == pytest.approx(120.0, rel=1e-3)
+    assert plan.duration >= 120.0 * (1 - 1e-9)
+
+
+def test_feed_and_override_on_the_tool_tip(biglide5):
+    m = biglide5
+    (run,) = runs_of(m, moves_from(m, [(0, 0, 0, 0, 0), (50, 20, 0, 0, 0)], feed=1200.0))
+    for override in (1.0, 0.5):
+        plan = plan_run(run, m, np.zeros(5), PlanOptions(feed_override=override))
+        report = verify_run(plan)
+        assert report.max_tip_speed == pytest.approx(20.0 * override, rel=1e-3)  # 1200 mm/min
+        assert report.max_tip_speed <= 20.0 * override * (1 + 1e-6)
+
+
+def test_out_of_workspace_move_names_its_line(biglide2):
+    m = biglide2
+    # line k + 1 moves to point k: line 5 goes to X 500, far outside the ±200 mm workspace
+    runs = runs_of(m, moves_from(m, [(0, 0), (50, 0), (50, 50), (60, 50), (500, 50), (0, 0)]))
+    with pytest.raises(PlanningError) as err:
+        for run in runs:
+            plan_run(run, m, np.zeros(2), file="prog.ngc")
+    assert err.value.line == 5 and str(err.value).startswith("prog.ngc:5:")
+
+
+def test_sampled_positions_alone_respect_the_limits(biglide5):
+    m = biglide5
+    pts = [(0, 0, 0, 0, 0), (40, 0, 0, 0, 5), (40, 30, 10, 5, 5), (-20, 50, 0, 10, -5)]
+    (run,) = runs_of(m, moves_from(m, pts, kind="rapid"), path_tolerance=0.5)
+    plan = plan_run(run, m, np.zeros(5))
+    h = 1e-3
+    q = np.concatenate([b.q for b in sample_run(plan, 1000.0)])
+    np.testing.assert_allclose(q[0], m.inverse(run.evaluate(np.array([0.0])))[0], atol=1e-9)
+    assert np.all(np.abs(np.diff(q, axis=0)) / h <= m.vmax * (1 + 1e-6))
+    assert np.all(np.abs(np.diff(q, 2, axis=0)) / h**2 <= m.amax * (1 + 1e-4))
