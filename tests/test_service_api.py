@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from modpkm_cnc.cli import main
 from modpkm_cnc.output import iter_joint_batches
 from modpkm_cnc.service.app import Settings, create_app
 
@@ -238,6 +239,31 @@ def test_hostile_bodies(client):
     assert client.post("/jobs", content=b"--x\r\n", headers=broken).status_code in (400, 422)
 
 
+@pytest.mark.parametrize("kw", [
+    {"files": [("program", ("p.ngc", b"G0 X1\n")), ("program", ("q.ngc", b"G0 X2\n"))]},
+    {"data": {"program": "G0 X1\n"}, "files": {"machine": ("m", b"demo-xy")}},
+    {"data": {"machine": "demo-xy", "program": "G0 X1\n"}, "files": {"options": ("o.json", b"{}")}},
+    {"data": {"machine": "demo-xy", "options": "{{"}, "files": {"program": ("p.ngc", b"G0 X1\n")}},
+    {"data": {"machine": "demo-xy", "options": "[1]"}, "files": {"program": ("p.ngc", b"G0 X1\n")}},
+    {"data": {"machine": "demo-xy"}, "files": {"program": ("p.ngc", bytes(range(256)))}},
+    {"data": {f"field{i}": "x" for i in range(10)}},
+    {"data": {"machine": "demo-xy"}},
+])
+def test_hostile_forms_are_4xx(client, kw):
+    r = client.post("/jobs", **kw)
+    assert r.status_code in (400, 422), r.text
+
+
+def test_url_encoded_form_and_undecodable_json(client):
+    r = client.post("/jobs", data={"machine": "demo-xy", "program": PROGRAM})
+    assert r.status_code == 202 and r.json()["program_name"] == "program.ngc"
+    r = client.post("/jobs", content=b'{"machine": "\xff\xfe"}', headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    secret = "G0 X1 (" + "x" * 50 + ")"
+    r = client.post("/jobs", json={"machine": "demo-xy", "program": secret, "oops": 1})
+    assert r.status_code == 422 and secret not in r.text  # rejected programs are not echoed
+
+
 def test_kinematics_round_trip(client):
     rng = np.random.default_rng(1)
     poses = rng.uniform(-500, 500, size=(200, 2))
@@ -302,3 +328,23 @@ def test_one_server_per_data_folder(tmp_path):
         with pytest.raises(Exception, match="another server"):
             with _client(tmp_path, workers=0):
                 pass
+
+
+def test_removed_result_file_answers_410(client):
+    location = submit(client).headers["location"]
+    job = wait(client, location)
+    s = client.app.state.s
+    (s.results / job["id"] / s.store.get(job["id"]).result).unlink()
+    assert client.get(f"{location}/result.mcap").status_code == 410
+    assert client.get(f"{location}/stream").status_code == 410
+
+
+def test_serve_command_errors_are_clean(tmp_path, capsys):
+    assert main(["serve", "--port", "70000", "--data-dir", str(tmp_path)]) == 2
+    (tmp_path / "file").write_text("x")
+    assert main(["serve", "--data-dir", str(tmp_path / "file" / "sub")]) == 2
+    with _client(tmp_path / "busy", workers=0):
+        assert main(["serve", "--data-dir", str(tmp_path / "busy")]) == 2
+    err = capsys.readouterr().err
+    assert "not a TCP port" in err and "cannot use as data folder" in err and "another server" in err
+    assert "Traceback" not in err

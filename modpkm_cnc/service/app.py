@@ -87,9 +87,14 @@ class _State:
     checks: threading.BoundedSemaphore
 
 
-def _lock(data_dir: Path):
-    """Hold an exclusive lock on the data folder (one server per folder; released by the kernel on kill)."""
-    f = open(data_dir / "server.lock", "w")  # noqa: SIM115 - held for the server's lifetime
+def lock_data_dir(data_dir: Path):
+    """Create the data folder and hold an exclusive lock on it (one server per folder; the kernel
+    releases it when the process dies). Returns the open lock file; close it to release."""
+    try:
+        (data_dir / "results").mkdir(parents=True, exist_ok=True)
+        f = open(data_dir / "server.lock", "w")  # noqa: SIM115 - held for the server's lifetime
+    except OSError as exc:
+        raise ModpkmError(f"{data_dir}: cannot use as data folder: {exc.strerror or exc}") from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -115,8 +120,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
-        (data / "results").mkdir(parents=True, exist_ok=True)
-        lock = _lock(data)
+        lock = lock_data_dir(data)
         store = JobStore(data / "jobs.sqlite3")
         n = store.recover(settings.max_attempts, reason="the server stopped during the job")
         if n:
@@ -178,7 +182,10 @@ def _job(s: St, job_id: Annotated[JobId, PathParam()]) -> Job:
 def _result(s: St, job: Annotated[Job, Depends(_job)]) -> tuple[Job, Path]:
     if job.state != "succeeded" or not job.result:
         raise HTTPException(409, f"the job is {job.state}: there is no result")
-    return job, s.results / job.id / job.result
+    path = s.results / job.id / job.result
+    if not path.is_file():
+        raise HTTPException(410, "the result file has been removed from the server")
+    return job, path
 
 
 def _catalog(s: _State, name: str) -> None:
@@ -193,32 +200,37 @@ def _safe_name(filename: str | None) -> str:
     return base or "program.ngc"
 
 
+def _text_field(form, key: str) -> str | None:
+    value = form.get(key)
+    if isinstance(value, UploadFile):
+        raise HTTPException(422, f"form field {key!r} must be text, not a file")
+    return value
+
+
 async def _read_job(request: Request) -> JobIn:
-    """The job of a JSON body or of a multipart form (``program`` file, ``machine``, ``options`` JSON)."""
+    """The job of a JSON body or of a form (``program`` file or text, ``machine``, ``options`` JSON)."""
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     try:
         if ctype == "application/json":
             return JobIn.model_validate_json(await request.body())
-        if ctype == "multipart/form-data":
+        if ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
             async with request.form(max_files=1, max_fields=4, max_part_size=64 * 1024) as form:
-                upload, name = form.get("program"), form.get("program_name")
+                upload, name = form.get("program"), _text_field(form, "program_name")
                 if isinstance(upload, UploadFile):
                     raw = await upload.read()
                     name = name or _safe_name(upload.filename)
                     try:
-                        text = raw.decode("utf-8")
+                        upload = raw.decode("utf-8")
                     except UnicodeDecodeError:
-                        text = raw.decode("latin-1")  # old CAM output: comments in Latin-1
-                else:
-                    text = upload
-                options = form.get("options")
-                fields = {"machine": form.get("machine"), "program": text,
+                        upload = raw.decode("latin-1")  # old CAM output: comments in Latin-1
+                fields = {"machine": _text_field(form, "machine"), "program": upload,
                           "program_name": name or "program.ngc",
-                          "options": PostOptionsIn.model_validate_json(options or "{}")}
+                          "options": PostOptionsIn.model_validate_json(_text_field(form, "options") or "{}")}
                 return JobIn.model_validate({k: v for k, v in fields.items() if v is not None})
     except ValidationError as exc:
-        raise RequestValidationError(exc.errors(include_url=False)) from None
-    raise HTTPException(415, "send the job as application/json or multipart/form-data")
+        # Without the input: a rejected program is not echoed back (and may not be valid text).
+        raise RequestValidationError(exc.errors(include_url=False, include_input=False)) from None
+    raise HTTPException(415, "send the job as application/json, multipart/form-data or a url-encoded form")
 
 
 def _check(s: _State, job: JobIn) -> None:
