@@ -47,7 +47,6 @@ INCH = 25.4
 POS_TOL = 1e-3  # mm / deg, on top of the trace's print resolution
 PRINT_HALF_ULP = 0.5e-4  # rs274 prints %.4f in program units
 FEED_REL_TOL = 1e-4
-NULL_MOVE = 5e-5  # mm / deg: a straight move shorter than this on every axis is dropped
 PROGRAM_SUFFIXES = (".ngc", ".nc", ".gcode", ".mpf", ".tap")
 
 
@@ -407,18 +406,10 @@ def _feed_floor(canon: _Canon) -> float:
 def normalise(recs: Iterable[Rec]) -> list[Rec]:
     """Apply the shared normalisations (see module docstring) to a record stream."""
     out: list[Rec] = []
-    pos: Vec6 = (0.0,) * 6  # type: ignore[assignment]
     spindle = 0.0
     mist = flood = False
     for r in recs:
-        if r.kind in ("rapid", "feed"):
-            assert r.end is not None
-            if max(abs(a - b) for a, b in zip(r.end, pos, strict=True)) < NULL_MOVE:
-                continue
-            pos = r.end
-        elif r.kind == "arc":
-            pos = r.end  # type: ignore[assignment]
-        elif r.kind == "spindle":
+        if r.kind == "spindle":
             if abs(r.value - spindle) <= 1e-9:
                 continue
             spindle = r.value
@@ -444,10 +435,10 @@ def normalise(recs: Iterable[Rec]) -> list[Rec]:
     return out
 
 
-def from_ours(moves: Iterable[object], end: bool = False) -> list[Rec]:
+def from_ours(moves: Iterable[object], add_end: bool = False) -> list[Rec]:
     """Our :class:`Move` stream -> records (inverse-time feeds converted to units/min).
 
-    ``end`` adds a program end after the last move (where M2 was appended for rs274).
+    ``add_end`` adds a program end after the last move (where M2 was appended for rs274).
     """
     recs: list[Rec] = []
     pos: Vec6 = (0.0,) * 6  # type: ignore[assignment]
@@ -466,7 +457,7 @@ def from_ours(moves: Iterable[object], end: bool = False) -> list[Rec]:
             pos = end  # type: ignore[assignment]
         elif kind in ("dwell", "tool_change", "pause", "end", "spindle", "coolant"):
             recs.append(Rec(kind, m.line, value=float(m.value)))  # type: ignore[attr-defined]
-    if end:
+    if add_end:
         recs.append(Rec("end", recs[-1].where if recs else 0))
     return normalise(recs)
 
@@ -568,16 +559,37 @@ def _feed_close(ours: float, ref: Rec) -> bool:
 
 
 def first_difference(ours: Sequence[Rec], ref: Sequence[Rec]) -> Difference | None:
-    """First index where the two normalised record lists differ (kind, geometry, feed, count)."""
-    for k in range(max(len(ours), len(ref))):
-        a = ours[k] if k < len(ours) else None
-        b = ref[k] if k < len(ref) else None
+    """First place where the two record lists differ (kind, geometry, feed, count), or None.
+
+    The lists are walked side by side; a straight move that does not leave the tolerance ball of the
+    previous position (rs274 repeats the retract point in canned cycles; it prints moves of a few
+    micrometres as null moves) is passed over on either side when it is what keeps them apart.
+    """
+    i = j = 0
+    pos_ours = pos_ref = (0.0,) * 6
+    tol = POS_TOL
+    while i < len(ours) or j < len(ref):
+        a = ours[i] if i < len(ours) else None
+        b = ref[j] if j < len(ref) else None
+        if b is not None and b.kind in MOTION:
+            tol = max(b.tol, POS_TOL)
         what = "count" if a is None or b is None else compare_rec(a, b)
-        if what:
+        if not what:
+            pos_ours, pos_ref = a.end or pos_ours, b.end or pos_ref  # type: ignore[union-attr]
+            i, j = i + 1, j + 1
+        elif a is not None and _is_null(a, pos_ours, tol):
+            i += 1
+        elif b is not None and _is_null(b, pos_ref, tol):
+            j += 1
+        else:
             if what == "count":
                 what = f"count ({len(ours)} ours / {len(ref)} rs274 records)"
-            return Difference(k, a.where if a else 0, b.where if b else 0, what, _brief(a), _brief(b))
+            return Difference(i, a.where if a else 0, b.where if b else 0, what, _brief(a), _brief(b))
     return None
+
+
+def _is_null(r: Rec, start: Sequence[float], tol: float) -> bool:
+    return r.kind in ("rapid", "feed") and _close(r.end, start, tol)  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -697,13 +709,15 @@ def evaluate(case: Case) -> Outcome:
     text = case.program.read_bytes().decode("utf-8", "replace")
     if case.bad:
         return _evaluate_bad(case)
-    reason = OUT_OF_SCOPE_BY_NAME.get(case.id) or source_out_of_scope(text)
-    if reason:
-        return Outcome(case.id, "out_of_scope", detail=reason)
+    if case.id in OUT_OF_SCOPE_BY_NAME:
+        return Outcome(case.id, "out_of_scope", detail=OUT_OF_SCOPE_BY_NAME[case.id])
     ref_run = run_rs274(case.program, case.tools())
+    reason = source_out_of_scope(text)
     if not ref_run.ok:
-        return Outcome(case.id, "out_of_scope", detail=f"rs274 rejects it: {ref_run.error}")
-    reason = trace_out_of_scope(ref_run.trace)
+        # Not compared; but say whether ours rejects it too when it is within our dialect.
+        ours = "" if reason else f"; ours: {_our_verdict(case)}"
+        return Outcome(case.id, "out_of_scope", detail=f"rs274 rejects it: {ref_run.error}{ours}")
+    reason = reason or trace_out_of_scope(ref_run.trace)
     if reason:
         return Outcome(case.id, "out_of_scope", detail=reason)
     notes = ("M2 appended for rs274",) if ref_run.end_appended else ()
@@ -713,7 +727,7 @@ def evaluate(case: Case) -> Outcome:
     from modpkm_cnc.errors import GCodeError
 
     try:
-        ours = from_ours(run_ours(case, require_end=not ref_run.end_appended), end=ref_run.end_appended)
+        ours = from_ours(run_ours(case, require_end=not ref_run.end_appended), add_end=ref_run.end_appended)
     except GCodeError as exc:
         return Outcome(case.id, "ours_error", ref=len(ref), detail=str(exc), notes=notes)
     except Exception as exc:  # noqa: BLE001 - anything else escaping the interpreter is a bug
@@ -725,6 +739,18 @@ def evaluate(case: Case) -> Outcome:
     if diff:
         return Outcome(case.id, "differ", len(ours), len(ref), str(diff), notes)
     return Outcome(case.id, "match", len(ours), len(ref), notes=notes)
+
+
+def _our_verdict(case: Case) -> str:
+    from modpkm_cnc.errors import GCodeError
+
+    try:
+        run_ours(case)
+    except GCodeError as exc:
+        return f"rejects it too ({exc.message})"
+    except Exception as exc:  # noqa: BLE001
+        return f"crashes ({type(exc).__name__}: {exc})"
+    return "accepts it"
 
 
 def _evaluate_bad(case: Case) -> Outcome:
@@ -743,26 +769,35 @@ def _evaluate_bad(case: Case) -> Outcome:
 
 
 def markdown_table(outcomes: Sequence[Outcome]) -> str:
-    """The result table: counts, then one row per program."""
+    """The result tables: counts; compared programs; bad/ cases; out-of-scope programs with reasons."""
     count = {s: sum(o.status == s for o in outcomes) for s in STATUSES}
-    compared = count["match"] + count["differ"] + count["ours_error"] + count["ours_crash"]
+    compared = [o for o in outcomes if o.status in ("match", "differ", "ours_error", "ours_crash")]
+    bad = [o for o in outcomes if o.status in ("rejected", "accepted_bad")
+           or (o.status == "ours_crash" and "/bad/" in o.case)]
+    skipped = [o for o in outcomes if o.status == "out_of_scope"]
     lines = [
-        f"Programs compared with rs274: **{compared}**, matched **{count['match']}**, differing "
-        f"**{count['differ']}**, rejected by ours **{count['ours_error']}**, "
-        f"crashed **{count['ours_crash']}**; "
-        f"bad/ cases rejected **{count['rejected']}** / accepted **{count['accepted_bad']}**; "
-        f"out of scope **{count['out_of_scope']}**.",
+        f"Programs compared with rs274: **{len(compared)}**; matched **{count['match']}**, "
+        f"differing **{count['differ']}**, rejected by ours **{count['ours_error']}**, "
+        f"crashed **{count['ours_crash']}**. `bad/` cases rejected by ours **{count['rejected']}** of "
+        f"**{len(bad)}**. Out of scope **{len(skipped)}**.",
         "",
-        "| program | result | records (ours / rs274) | first difference or reason |",
+        "| program | result | records ours / rs274 "
+        "| first difference (record #, our source line, ours vs rs274) |",
         "|---|---|---:|---|",
     ]
-    for o in outcomes:
-        detail = o.detail.replace("|", "\\|")
-        if o.notes:
-            detail = f"{detail} ({'; '.join(o.notes)})" if detail else "; ".join(o.notes)
-        counts = f"{o.ours} / {o.ref}" if o.status not in ("out_of_scope", "rejected", "accepted_bad") else ""
-        lines.append(f"| `{o.case}` | {o.status} | {counts} | {detail} |")
+    lines += [f"| `{o.case}` | {o.status} | {o.ours} / {o.ref} | {_cell(o)} |" for o in compared]
+    lines += ["", "| `bad/` case | result | our message vs rs274's |", "|---|---|---|"]
+    lines += [f"| `{o.case}` | {o.status} | {_cell(o)} |" for o in bad]
+    lines += ["", "| out of scope | reason |", "|---|---|"]
+    lines += [f"| `{o.case}` | {_cell(o)} |" for o in skipped]
     return "\n".join(lines) + "\n"
+
+
+def _cell(o: Outcome) -> str:
+    detail = o.detail
+    if o.notes:
+        detail = f"{detail} ({'; '.join(o.notes)})" if detail else "; ".join(o.notes)
+    return detail.replace("|", "\\|").replace("\n", " ")
 
 
 def write_report(outcomes: Sequence[Outcome], path: Path = REPORT_PATH) -> None:

@@ -8,6 +8,7 @@ own interp_tests, so that a difference reported below is the interpreter's, not 
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -118,6 +119,37 @@ def test_reference_tolerance_covers_print_resolution(rs274, tmp_path: Path) -> N
     assert R.compare_rec(off, rec) == "end"
 
 
+@pytest.mark.rs274
+def test_hand_program_matches_and_injected_faults_are_caught(rs274, tmp_path: Path) -> None:
+    """Ours equals rs274 on the hand program, and each kind of fault injected into ours is reported."""
+    program = tmp_path / "hand.ngc"
+    program.write_text(HAND_PROGRAM)
+    case = R.Case("hand.ngc", program)
+    ref = R.parse_trace(R.run_rs274(program, case.tools()).trace)
+    ours = R.from_ours(R.run_ours(case))
+    assert R.first_difference(ours, ref) is None, R.first_difference(ours, ref)
+
+    def mutate(k: int, **changes: object) -> list[R.Rec]:
+        return ours[:k] + [replace(ours[k], **changes)] + ours[k + 1:]
+
+    feed = next(k for k, r in enumerate(ours) if r.kind == "feed")
+    arc = next(k for k, r in enumerate(ours) if r.kind == "arc")
+    end = ours[feed].end
+    faults = {
+        "end": mutate(feed, end=(end[0] + 0.003, *end[1:])),
+        "feed": mutate(feed, feed=ours[feed].feed * 1.001),
+        "turns": mutate(arc, turns=-ours[arc].turns),
+        "center": mutate(arc, center=(ours[arc].center[0], ours[arc].center[1] + 0.01)),
+        "tool_offset": mutate(len(ours) - 5, tool_offset=(0.0, 0.0, 5.0)),
+        "value": mutate(next(k for k, r in enumerate(ours) if r.kind == "dwell"), value=1.6),
+        "count": ours[:-1],
+        "kind": ours[:feed] + [ours[feed + 1], ours[feed]] + ours[feed + 2:],
+    }
+    for what, faulty in faults.items():
+        diff = R.first_difference(faulty, ref)
+        assert diff is not None and diff.what.split()[0] in (what, "end"), (what, diff)
+
+
 @pytest.mark.corpus
 @pytest.mark.rs274
 def test_reference_g53_moves_land_where_the_program_comments_say(rs274, corpus_dir: Path) -> None:
@@ -130,7 +162,8 @@ def test_reference_g53_moves_land_where_the_program_comments_say(rs274, corpus_d
         pytest.approx((1, 1, 0, 0), abs=2e-4),  # G53 X1 Y1
         pytest.approx((1, 1 + root2, 0, 0), abs=2e-4),  # G92 shifts X by sqrt(2) before the rotation
         pytest.approx((1, 1, 0, 0), abs=2e-4),  # G53 X1 Y1
-        pytest.approx((1, 1, 0, 1), abs=2e-4),  # G56 (no rotation) + G92, A1; the last G53 is a null move
+        pytest.approx((1, 1, 0, 1), abs=2e-4),  # G56 (no rotation) + G92, A1
+        pytest.approx((1, 1, 0, 1), abs=2e-4),  # G53 X1 Y1 again: a null move
     ]
 
 
@@ -159,10 +192,9 @@ def test_out_of_scope_rules() -> None:
         assert R.source_out_of_scope(fine) is None, fine
 
 
-def test_normalise_spindle_coolant_and_null_moves() -> None:
+def test_normalise_spindle_and_coolant() -> None:
     recs = [
         R.Rec("rapid", 1, end=(1, 0, 0, 0, 0, 0)),
-        R.Rec("rapid", 2, end=(1, 0, 0, 0, 0, 0)),  # zero length: dropped
         R.Rec("spindle", 3, value=0.0),  # S while stopped: no change
         R.Rec("spindle", 4, value=1000.0),
         R.Rec("spindle", 5, value=1000.0),
@@ -198,6 +230,20 @@ def test_first_difference_names_line_and_values() -> None:
     assert "3.0000" in str(diff) and "3.0100" in str(diff)
     assert R.first_difference(ours, ours[:0]).what.startswith("count")
     assert R.first_difference(ours, [R.Rec("feed", 12, end=(1, 2, 3, 0, 0, 0), feed=100.5)]).what == "feed"
+
+
+def test_null_moves_are_passed_over_only_when_they_keep_the_lists_apart() -> None:
+    def feed(line: int, x: float) -> R.Rec:
+        return R.Rec("feed", line, end=(x, 0, 0, 0, 0, 0), feed=100.0, tol=1e-3)
+
+    ref = [feed(1, 1.0), feed(2, 1.0), feed(3, 2.0)]  # a repeated point, as in rs274's canned cycles
+    assert R.first_difference([feed(1, 1.0), feed(3, 2.0)], ref) is None
+    assert R.first_difference([feed(1, 1.0), feed(2, 1.0004), feed(3, 2.0)], ref[::2]) is None
+    assert R.first_difference([feed(1, 1.0), feed(2, 1.5), feed(3, 2.0)], ref[::2]) is not None
+    rapid = R.Rec("rapid", 2, end=(1.0, 0, 0, 0, 0, 0))
+    assert R.first_difference([feed(1, 1.0), rapid, feed(3, 2.0)], [feed(1, 1.0), feed(3, 2.0)]) is None
+    diff = R.first_difference([feed(1, 1.0), feed(2, 1.0)], [feed(1, 1.0), feed(3, 2.0)])
+    assert diff is not None and diff.what.startswith("count") and "2.0000" in diff.theirs
 
 
 # --------------------------------------------------------------------------------------------------
