@@ -270,6 +270,7 @@ class Interpreter:
         self.selected = 0
         self.retract_r = False   # G99 (R plane) vs G98 (old Z, the default)
         self.axes: frozenset[str] = frozenset()
+        self._seen = frozenset("fijkrp")  # word letters that need no note_axes() call
         self.value = 0.0
         self.value_returned = False
         self.percent = False
@@ -440,13 +441,15 @@ class Interpreter:
             return self.feed
         return self.feed * self.feed_unit
 
-    def note_axes(self, words: dict[str, float]) -> None:
+    def note_axes(self, words: dict) -> None:
         new = [a.upper() for a in words if a in _AXIS_INDEX and a.upper() not in self.axes]
         if new:
             self.axes = self.axes | frozenset(new)
+            self._seen = self._seen | {a.lower() for a in new}
 
     # -- main loop --------------------------------------------------------------------------------
-    def run(self) -> Iterator[Move]:
+    def run(self, fast: bool = True) -> Iterator[Move]:
+        """All moves of the program; ``fast=False`` sends every line through the full reader."""
         out = self.out
         try:
             while True:
@@ -457,7 +460,14 @@ class Interpreter:
                 self.raw = raw
                 self.line = self.src.lineno
                 try:
-                    self._line(raw)
+                    move = self._canonical(raw) if fast else False
+                    if move is False and fast:
+                        move = self._fast(raw)
+                    if move is False:
+                        self._line(raw)
+                    elif move is not True:
+                        yield move
+                        continue
                 except _Stop:
                     if out:
                         yield from out
@@ -486,6 +496,214 @@ class Interpreter:
         if self.opt.require_program_end:
             raise GCodeError(self.src.name, self.src.lineno + 1, 1,
                              "File ended with no percent sign or program end (expected M2, M30 or %)")
+
+    def _canonical(self, raw: str) -> Move | bool:
+        """The commonest CAM line, words in the order G X Y Z A B C F: one regular expression.
+
+        Same contract as :meth:`_fast`, which handles other word orders and arcs.
+        """
+        m = _CANON_LINE.fullmatch(raw)
+        if m is None:
+            return False
+        g, x, y, z, a, b, c, z2, f = m.groups()
+        if z2 is not None:  # some posts write Z after the rotary axes
+            if z is not None:
+                return False
+            z = z2
+        motion = self.motion if g is None else _FAST_G[g]
+        if motion is None or motion > 10:
+            return False
+        if g is None and x is None and y is None and z is None and a is None and b is None and c is None:
+            return False
+        if f is not None:
+            fv = float(f)
+            if fv < 0.0:
+                return False
+        elif motion and (self.inverse or self.feed == 0.0):
+            return False
+        self.started = True
+        if f is not None:
+            self.feed, self.feed_unit = fv, self.scale
+        cur = self.cur
+        scale = self.scale
+        lin = rot = False
+        if self.absolute:
+            if x is not None:
+                v = float(x) * scale
+                if v != cur[0]:
+                    cur[0], lin = v, True
+            if y is not None:
+                v = float(y) * scale
+                if v != cur[1]:
+                    cur[1], lin = v, True
+            if z is not None:
+                v = float(z) * scale
+                if v != cur[2]:
+                    cur[2], lin = v, True
+            if a is not None:
+                v = float(a)
+                if v != cur[3]:
+                    cur[3], rot = v, True
+            if b is not None:
+                v = float(b)
+                if v != cur[4]:
+                    cur[4], rot = v, True
+            if c is not None:
+                v = float(c)
+                if v != cur[5]:
+                    cur[5], rot = v, True
+        else:
+            for k, t in ((0, x), (1, y), (2, z)):
+                if t is not None:
+                    v = float(t) * scale
+                    if v:
+                        cur[k] += v
+                        lin = True
+            for k, t in ((3, a), (4, b), (5, c)):
+                if t is not None:
+                    v = float(t)
+                    if v:
+                        cur[k] += v
+                        rot = True
+        axes = self.axes
+        if ((x and "X" not in axes) or (y and "Y" not in axes) or (z and "Z" not in axes)
+                or (a and "A" not in axes) or (b and "B" not in axes) or (c and "C" not in axes)):
+            self.note_axes({k: 0 for k, t in zip("xyzabc", (x, y, z, a, b, c), strict=True) if t})
+        if self.cycle_il is not None:
+            cycles.reset(self)
+        self.motion = motion
+        ts = self.tlo_shift
+        if ts[0] or ts[1] or ts[2]:
+            ts[0] = ts[1] = ts[2] = 0.0
+        if self.rot:
+            end = self.to_machine(cur)
+        else:
+            o = self.off
+            end = (cur[0] + o[0], cur[1] + o[1], cur[2] + o[2], cur[3] + o[3], cur[4] + o[4], cur[5] + o[5])
+        if motion == 0:
+            return Move(self.line, "rapid", end, self.axes, None, None, 0, 0.0,
+                        "inverse_time" if self.inverse else "per_minute", self.path_mode,
+                        self.p_tol, self.q_tol, self.tlo, 0.0)
+        if self.inverse:
+            return Move(self.line, "feed", end, self.axes, None, None, 0, self.feed, "inverse_time",
+                        self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
+        return Move(self.line, "feed", end, self.axes, None, None, 0,
+                    self.feed if rot and not lin else self.feed * self.feed_unit, "per_minute",
+                    self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
+
+    def _fast(self, raw: str) -> Move | bool:
+        """Plain motion lines (G0-G3, axis words, F; no expressions): handled here, else False.
+
+        Returns the Move of a straight line (for the caller to yield) or True when the moves were
+        queued in ``out``. Anything unusual, including every line that would be an error, returns
+        False so that the full reader and executor deal with it (and report the error's column).
+        """
+        g = None
+        w: dict[str, str] = {}
+        for letter, text, other in _FAST_TOKENS.findall(raw):
+            if other or letter in w:
+                return False
+            if not letter:
+                continue
+            if letter == "n" or letter == "N":
+                if w or g is not None:
+                    return False
+                continue
+            if letter == "g" or letter == "G":
+                if g is not None:
+                    return False
+                g = _FAST_G.get(text)
+                if g is None:
+                    return False
+            else:
+                w[letter] = text
+        motion = self.motion if g is None else g
+        if motion is None or motion > 30 or not w:
+            return False
+        keys = w.keys()
+        if not keys <= _FAST_LETTERS:
+            w = {k.lower(): v for k, v in w.items()}
+            keys = w.keys()
+            if len(w) != len(keys) or not keys <= _FAST_LETTERS:
+                return False
+        if g is None and not (keys & _AXIS_LETTERS):
+            return False
+        if motion < 20 and "f" not in w and not keys <= _AXIS_LETTERS:
+            return False
+        try:
+            f = float(w["f"]) if "f" in w else None
+            if f is not None and f < 0.0:
+                return False
+            if motion != 0:
+                if self.inverse:
+                    if f is None:
+                        return False
+                elif f is None and self.feed == 0.0:
+                    return False
+            if motion >= 20:
+                block = Block()
+                block.words = {k: float(v) for k, v in w.items()}
+                block.norm = "".join(raw.split()).lower()
+                if f is not None:
+                    self.feed, self.feed_unit = f, self.scale
+                self.started = True
+                if not keys <= self._seen:
+                    self.note_axes(block.words)
+                self._arc(block, motion)
+                self.motion = motion
+                return True
+            if f is not None:
+                if not keys <= _LINE_LETTERS:
+                    return False
+                del w["f"]
+            values = [(_AXIS_INDEX[k], float(v)) for k, v in w.items()]
+        except (ValueError, KeyError):
+            return False
+        self.started = True
+        if f is not None:
+            self.feed, self.feed_unit = f, self.scale
+            w["f"] = ""
+        if not keys <= self._seen:
+            self.note_axes(w)
+        cur = self.cur
+        scale = self.scale
+        absolute = self.absolute
+        lin = rot = False
+        for k, v in values:
+            if k < 3:
+                v *= scale
+                if not absolute:
+                    v += cur[k]
+                if v != cur[k]:
+                    lin = True
+                    cur[k] = v
+            else:
+                if not absolute:
+                    v += cur[k]
+                if v != cur[k]:
+                    rot = True
+                    cur[k] = v
+        if self.cycle_il is not None:
+            cycles.reset(self)
+        self.motion = motion
+        ts = self.tlo_shift
+        if ts[0] or ts[1] or ts[2]:
+            ts[0] = ts[1] = ts[2] = 0.0
+        if self.rot:
+            end = self.to_machine(cur)
+        else:
+            o = self.off
+            end = (cur[0] + o[0], cur[1] + o[1], cur[2] + o[2], cur[3] + o[3], cur[4] + o[4], cur[5] + o[5])
+        if motion == 0:
+            return Move(self.line, "rapid", end, self.axes, None, None, 0, 0.0,
+                        "inverse_time" if self.inverse else "per_minute", self.path_mode,
+                        self.p_tol, self.q_tol, self.tlo, 0.0)
+        if self.inverse:
+            return Move(self.line, "feed", end, self.axes, None, None, 0, self.feed, "inverse_time",
+                        self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
+        return Move(self.line, "feed", end, self.axes, None, None, 0,
+                    self.feed if rot and not lin else self.feed * self.feed_unit, "per_minute",
+                    self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
 
     def _line(self, raw: str) -> None:
         if "%" in raw:
@@ -1254,6 +1472,16 @@ class Interpreter:
 
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
+# one pass over a raw line: (letter, number, "") per word, or ("", "", char) for anything else
+_FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d+\.?\d*|\.\d+))[ \t\r\n]*"
+                          r"|[ \t\r\n]+|(.)")
+_FAST_LETTERS = frozenset("xyzabcfijkrp")
+_NUM = r"[ \t]*([-+]?(?:\d+\.?\d*|\.\d+))[ \t]*"
+_CANON_LINE = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([01])(?![\d.])[ \t]*)?"
+                         + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?\n?")
+_FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}
+_AXIS_LETTERS = frozenset("xyzabc")
+_LINE_LETTERS = frozenset("xyzabcf")
 _MOTION_KINDS = frozenset(("rapid", "feed", "arc"))
 
 
