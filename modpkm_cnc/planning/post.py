@@ -135,32 +135,48 @@ class PostSummary:
         return dataclasses.asdict(self)
 
 
-@dataclass
 class _Conditioning:
-    """Running extremes of ψ and κ over the planned gridpoints."""
+    """Running extremes of ψ and κ over the planned gridpoints of every run.
 
-    psi_max: Extreme = Extreme(-np.inf, 0)
-    psi_min: Extreme = Extreme(np.inf, 0)
-    kappa_max: Extreme = Extreme(-np.inf, 0)
+    Poses are buffered and evaluated in large batches: per call the kinematics costs about as much as
+    a few thousand poses, and exact-stop programs have one short run per line.
+    """
 
-    def update(self, plan: RunPlan) -> None:
+    def __init__(self, batch: int = 50_000) -> None:
+        self.psi_max, self.psi_min = Extreme(-np.inf, 0), Extreme(np.inf, 0)
+        self.kappa_max = Extreme(-np.inf, 0)
+        self.batch = batch
+        self._machine: Machine | None = None
+        self._poses: list[np.ndarray] = []
+        self._lines: list[np.ndarray] = []
+        self._count = 0
+
+    def add(self, plan: RunPlan) -> None:
         space = plan.space
-        cond = space.machine.conditioning(space.poses(plan.s))
+        if self._machine is not None and space.machine is not self._machine:
+            self.flush()
+        self._machine = space.machine
+        self._poses.append(space.poses(plan.s))
+        self._lines.append(np.asarray(space.run.line_at(plan.s)))
+        self._count += plan.s.size
+        if self._count >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self._poses:
+            return
+        poses, lines = np.concatenate(self._poses), np.concatenate(self._lines)
+        cond = self._machine.conditioning(poses)
+        self._poses, self._lines, self._count = [], [], 0
         psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
-        top, low, kappa = np.nanmax(psi, axis=1), np.nanmin(psi, axis=1), cond.kappa
-
-        def line(i: int) -> int:
-            return int(space.run.line_at(np.array([plan.s[i]]))[0])
-
-        i = int(np.argmax(top))
-        if top[i] > self.psi_max.value:
-            self.psi_max = Extreme(float(top[i]), line(i))
-        i = int(np.argmin(low))
-        if low[i] < self.psi_min.value:
-            self.psi_min = Extreme(float(low[i]), line(i))
-        i = int(np.argmax(kappa))
-        if kappa[i] > self.kappa_max.value:
-            self.kappa_max = Extreme(float(kappa[i]), line(i))
+        for name, values, pick, better in (
+            ("psi_max", np.nanmax(psi, axis=1), np.argmax, np.greater),
+            ("psi_min", np.nanmin(psi, axis=1), np.argmin, np.less),
+            ("kappa_max", cond.kappa, np.argmax, np.greater),
+        ):
+            i = int(pick(values))
+            if better(values[i], getattr(self, name).value):
+                setattr(self, name, Extreme(float(values[i]), int(lines[i])))
 
 
 def default_origin(machine: Machine) -> np.ndarray:
@@ -176,6 +192,23 @@ def machine_origin(machine: Machine, origin: tuple[float, float, float] | None) 
         return default_origin(machine)
     xyz = dict(zip(_LINEAR, origin, strict=True))
     return np.array([xyz.get(a, 0.0) for a in machine.axes], dtype=float)
+
+
+def fit_origin(program: str | os.PathLike, machine: str | Machine, *, text: str | None = None
+               ) -> tuple[float, float, float]:
+    """An origin (X Y Z mm in M) that puts the centre of the program's extent at the centre of the
+    workspace box, for programs written around some other zero (CAM output often has it at a stock
+    corner). The extent is that of the programmed end points (arcs may bulge a little beyond it)."""
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.kinematics import load_machine
+
+    mach = load_machine(machine) if isinstance(machine, str | os.PathLike) else machine
+    ends = np.array([m.end[:3] for m in interpret(program, text=text)
+                     if m.kind in ("rapid", "feed", "arc") and m.end is not None]).reshape(-1, 3)
+    centre = 0.5 * (ends.min(axis=0) + ends.max(axis=0)) if ends.size else np.zeros(3)
+    box = dict(zip(mach.axes, 0.5 * (np.asarray(mach.workspace_lo) + np.asarray(mach.workspace_hi)),
+                   strict=True))
+    return tuple(float(box.get(a, 0.0) - c) for a, c in zip(_LINEAR, centre, strict=True))
 
 
 class _Clock:
@@ -291,7 +324,7 @@ def post(
                 continue
             runs += 1
             plan = plan_run(item, _with_tool(mach, item, tooled), origin, plan_options, file=name)
-            cond.update(plan)
+            cond.add(plan)
             length += item.length
             for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
                 check_cancel()
@@ -299,6 +332,7 @@ def post(
             t_end += plan.duration
             clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
             report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
+        cond.flush()
         # The stream ends on the first tick at or after the end, at rest on the final pose.
         clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
         summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
