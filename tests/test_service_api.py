@@ -184,6 +184,7 @@ def test_cancel_running_job(client):
     assert client.get(f"{location}/stream").status_code == 409
 
 
+@pytest.mark.slow
 def test_worker_crash_is_recovered(client):
     location = submit(client, program="G0 X1\n(standin crash)\n").headers["location"]
     job = wait(client, location, timeout=30)

@@ -105,6 +105,7 @@ def server(tmp_path_factory):
     s.kill()
 
 
+@pytest.mark.slow
 def test_life_cycle_over_http(server, tmp_path):
     r = server.submit()
     assert r.status_code == 202
