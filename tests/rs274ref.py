@@ -146,6 +146,25 @@ def write_tbl(tools: dict[int, Tool], path: Path, unit_mm: float = INCH) -> None
     path.write_text("\n".join(lines) + "\n")
 
 
+def _is_length_parameter(index: int) -> bool:
+    """Whether a numbered parameter holds a length (G28/G30 homes, G92, G54..G59.3 offsets)."""
+    if 5161 <= index <= 5169 or 5181 <= index <= 5189 or 5211 <= index <= 5219:
+        k = (index - 1) % 10
+    elif 5221 <= index <= 5389:
+        k = (index - 5221) % 20
+        if k > 8:
+            return False  # rotation R and unused slots
+    else:
+        return False
+    return k < 3 or k > 5  # X Y Z and U V W are lengths; A B C degrees
+
+
+def var_text(parameters: dict[int, float]) -> str:
+    """rs274 .var text for parameters given in mm/deg (rs274 standalone reads lengths as inches)."""
+    scaled = ((i, v / INCH if _is_length_parameter(i) else v) for i, v in sorted(parameters.items()))
+    return "".join(f"{i}\t{v:.6f}\n" for i, v in scaled)
+
+
 # --------------------------------------------------------------------------------------------------
 # Running rs274
 # --------------------------------------------------------------------------------------------------
@@ -608,6 +627,7 @@ class Case:
     bad: bool = False  # an interp_tests/bad case: must be rejected
     expected_error: str = ""
     large: bool = False
+    parameters: tuple[tuple[int, float], ...] = ()  # initial numbered parameters, mm/deg
 
     def tools(self) -> dict[int, Tool]:
         return read_tbl(self.tool_table) if self.tool_table else default_tools()
@@ -675,7 +695,8 @@ def run_ours(case: Case, require_end: bool = True) -> list[object]:
     InterpreterOptions, interpret = our_interpreter()
 
     tools = {t.number: (0.0, 0.0, t.z) for t in case.tools().values()}
-    options = InterpreterOptions(tool_table=tools, require_program_end=require_end)
+    options = InterpreterOptions(tool_table=tools, require_program_end=require_end,
+                                 parameters=dict(case.parameters) or None)
     return list(interpret(case.program, options=options))
 
 
@@ -711,7 +732,7 @@ def evaluate(case: Case) -> Outcome:
         return _evaluate_bad(case)
     if case.id in OUT_OF_SCOPE_BY_NAME:
         return Outcome(case.id, "out_of_scope", detail=OUT_OF_SCOPE_BY_NAME[case.id])
-    ref_run = run_rs274(case.program, case.tools())
+    ref_run = run_rs274(case.program, case.tools(), var_text(dict(case.parameters)))
     reason = source_out_of_scope(text)
     if not ref_run.ok:
         # Not compared; but say whether ours rejects it too when it is within our dialect.

@@ -150,6 +150,32 @@ def test_hand_program_matches_and_injected_faults_are_caught(rs274, tmp_path: Pa
         assert diff is not None and diff.what.split()[0] in (what, "end"), (what, diff)
 
 
+START_PARAMETERS = {  # mm / deg, as in a metric machine's .var file
+    5161: 10.0, 5162: -20.0, 5163: 30.0, 5181: 1.5, 5182: 2.5, 5183: 3.5,  # G28, G30 homes
+    5210: 1.0, 5211: 0.5, 5212: 0.25, 5213: 0.0,  # G92 in force
+    5221: 100.0, 5222: 200.0, 5223: -50.0, 5241: -12.7, 5242: 25.4, 5243: 5.0, 5244: 90.0,  # G54, G55
+}
+
+
+@pytest.mark.rs274
+def test_start_parameters_reach_both_sides_alike(rs274, tmp_path: Path) -> None:
+    """Work offsets, G28/G30 homes and a G92 offset given as start parameters (a .var file)."""
+    program = tmp_path / "params.ngc"
+    program.write_text("G21 G90\nG0 X1 Y2 Z3 A0\nG55 G0 X1 Y2 A3\nG20 G0 X1\nG28\nG21 G30\nG54 G0 X0 Y0\n"
+                       "G92.3\nG0 X0\nM2\n")
+    outcome = R.evaluate(R.Case("params.ngc", program, parameters=tuple(START_PARAMETERS.items())))
+    assert outcome.status == "match" and outcome.ref >= 8, f"{outcome.status}: {outcome.detail}"
+
+
+@pytest.mark.rs274
+def test_program_starts_at_the_machine_origin(rs274, tmp_path: Path) -> None:
+    """Axes a first move does not name stay where the machine is: rs274 starts at G53 zero."""
+    program = tmp_path / "start.ngc"
+    program.write_text("G21 G90\nG0 X1\nM2\n")
+    outcome = R.evaluate(R.Case("start.ngc", program, parameters=tuple(START_PARAMETERS.items())))
+    assert outcome.status == "match", f"{outcome.status}: {outcome.detail}"
+
+
 @pytest.mark.corpus
 @pytest.mark.rs274
 def test_reference_g53_moves_land_where_the_program_comments_say(rs274, corpus_dir: Path) -> None:
