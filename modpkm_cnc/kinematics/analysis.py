@@ -16,7 +16,7 @@ import numpy as np
 from modpkm_cnc.errors import ConditioningError, KinematicsError, StrokeError
 
 from . import model
-from .legs import dot
+from .legs import det, dot
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,7 +35,7 @@ def conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, at: str 
     """Indices at P (``at="pivot"``, the mechanism's own) or at the tool tip (``at="tip"``)."""
     a_mat, b_mat = model.matrices(geom, piv, q)
     a_norm = model.normalised_rows(geom, a_mat)
-    parallel = np.abs(np.linalg.det(a_norm))
+    parallel = np.abs(det(a_norm))
     singular = ~(parallel > 1e-13)
     a_safe = np.where(singular[:, None, None], np.eye(a_mat.shape[1]), a_mat)
     jac = model.jacobian_pivot(a_safe, b_mat)
@@ -142,5 +142,5 @@ def field(geom: model.Geometry, stroke: np.ndarray, poses: np.ndarray) -> Field:
     serial = dot(ba, geom.direction) / geom.length
     in_stroke = ((q.value >= stroke[:, 0]) & (q.value <= stroke[:, 1])).all(axis=-1)
     nan = np.where(ok, 1.0, np.nan)
-    return Field(cond.psi * nan[:, None], cond.kappa * nan, np.linalg.det(a_norm) * nan,
+    return Field(cond.psi * nan[:, None], cond.kappa * nan, det(a_norm) * nan,
                  serial * nan[:, None], reach, in_stroke & ok)

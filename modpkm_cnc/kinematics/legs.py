@@ -25,8 +25,17 @@ class Jet(NamedTuple):
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Dot product over the last axis."""
-    return np.einsum("...i,...i->...", a, b)
+    """Dot product over the last axis (of length 3), broadcasting like ``*``."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def det(m: np.ndarray) -> np.ndarray:
+    """Determinants of stacked 2×2 or 3×3 matrices (..., n, n), in closed form (LAPACK is slow here)."""
+    if m.shape[-1] == 2:
+        return m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+    if m.shape[-1] == 3:
+        return dot(m[..., 0, :], np.cross(m[..., 1, :], m[..., 2, :]))
+    return np.linalg.det(m)
 
 
 def leg_discriminant(w: np.ndarray, e: np.ndarray, length: np.ndarray) -> np.ndarray:
@@ -60,63 +69,61 @@ def solve_leg(w: Jet, e: np.ndarray, length: np.ndarray, sigma: np.ndarray) -> J
     return Jet(rho, rho1, rho2)
 
 
-def _ry(beta: np.ndarray, order: int) -> np.ndarray:
-    """R_y(beta) (order 0) or its first/second derivative in beta, (N, 3, 3)."""
-    c, s = np.cos(beta), np.sin(beta)
-    z, one = np.zeros_like(beta), np.ones_like(beta)
+def ry_apply(p: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> np.ndarray:
+    """R_y(beta)·p (order 0) or d/dbeta, d²/dbeta² of it; c, s = cos, sin of beta, broadcast on p[..., 0]."""
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
     if order == 0:
-        rows = [[c, z, s], [z, one, z], [-s, z, c]]
-    elif order == 1:
-        rows = [[-s, z, c], [z, z, z], [-c, z, -s]]
-    else:
-        rows = [[-c, z, -s], [z, z, z], [s, z, -c]]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+        return np.stack([x * c + z * s, np.broadcast_to(y, np.broadcast(x, c).shape), z * c - x * s], -1)
+    zero = np.zeros(np.broadcast(x, c).shape)
+    if order == 1:
+        return np.stack([z * c - x * s, zero, -x * c - z * s], -1)
+    return np.stack([-x * c - z * s, zero, x * s - z * c], -1)
 
 
-def _rx(gamma: np.ndarray, order: int) -> np.ndarray:
-    """R_x(gamma) (order 0) or its first/second derivative in gamma, (N, 3, 3)."""
-    c, s = np.cos(gamma), np.sin(gamma)
-    z, one = np.zeros_like(gamma), np.ones_like(gamma)
+def _rx_apply(v: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> np.ndarray:
+    """R_x(gamma)·v (order 0) or d/dgamma, d²/dgamma² of it; c, s = cos, sin of gamma."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
     if order == 0:
-        rows = [[one, z, z], [z, c, -s], [z, s, c]]
-    elif order == 1:
-        rows = [[z, z, z], [z, -s, -c], [z, c, -s]]
-    else:
-        rows = [[z, z, z], [z, -c, s], [z, -s, -c]]
-    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+        return np.stack([np.broadcast_to(x, np.broadcast(y, c).shape), y * c - z * s, y * s + z * c], -1)
+    zero = np.zeros(np.broadcast(y, c).shape)
+    if order == 1:
+        return np.stack([zero, -y * s - z * c, y * c - z * s], -1)
+    return np.stack([zero, -y * c + z * s, -y * s - z * c], -1)
 
 
-def rotation(beta: np.ndarray) -> np.ndarray:
-    """R_y(beta), (N, 3, 3); beta in rad."""
-    return _ry(beta, 0)
+def rotated(beta: np.ndarray, gamma: np.ndarray, vectors: np.ndarray, order: int = 0) -> list[np.ndarray]:
+    """R·v and its partial derivatives for body vectors v (K, 3) at angles (N,): each (N, K, 3).
 
-
-def tool_rotation(beta: np.ndarray, gamma: np.ndarray) -> np.ndarray:
-    """R = R_y(beta)·R_x(gamma), (N, 3, 3); angles in rad."""
-    return _ry(beta, 0) @ _rx(gamma, 0)
+    order 0: [R v]; order 1: [R v, R_β v, R_γ v]; order 2 adds [R_ββ v, R_βγ v, R_γγ v]. Closed-form
+    products (no 3×3 matrices are formed), R = R_y(beta)·R_x(gamma).
+    """
+    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]
+    cg, sg = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
+    w = _rx_apply(vectors[None], cg, sg)
+    out = [ry_apply(w, cb, sb)]
+    if order >= 1:
+        w_g = _rx_apply(vectors[None], cg, sg, 1)
+        out += [ry_apply(w, cb, sb, 1), ry_apply(w_g, cb, sb)]
+    if order >= 2:
+        out += [ry_apply(w, cb, sb, 2), ry_apply(w_g, cb, sb, 1),
+                ry_apply(_rx_apply(vectors[None], cg, sg, 2), cb, sb)]
+    return out
 
 
 def rotate(beta: Jet, gamma: Jet, vectors: np.ndarray) -> Jet:
     """R(beta, gamma)·v for fixed body vectors v (K, 3): (N, K, 3) with path derivatives.
 
-    ``beta``/``gamma`` hold rad, rad/s-of-path, rad/s²-of-path; second derivatives use the exact
+    ``beta``/``gamma`` hold rad and their derivatives along the path; second derivatives use the exact
     products R_ββ β'² + 2 R_βγ β'γ' + R_γγ γ'² + R_β β'' + R_γ γ''.
     """
-    b, g = beta.value, gamma.value
-    ry0, rx0 = _ry(b, 0), _rx(g, 0)
-    val = np.einsum("nij,kj->nki", ry0 @ rx0, vectors)
-    if beta.d1 is None:
-        return Jet(val)
-    ry1, rx1 = _ry(b, 1), _rx(g, 1)
-    r_b = np.einsum("nij,kj->nki", ry1 @ rx0, vectors)
-    r_g = np.einsum("nij,kj->nki", ry0 @ rx1, vectors)
+    order = 0 if beta.d1 is None else 1 if beta.d2 is None else 2
+    parts = rotated(beta.value, gamma.value, vectors, order)
+    if order == 0:
+        return Jet(parts[0])
     b1, g1 = beta.d1[:, None, None], gamma.d1[:, None, None]
-    d1 = r_b * b1 + r_g * g1
-    if beta.d2 is None:
-        return Jet(val, d1)
-    r_bb = np.einsum("nij,kj->nki", _ry(b, 2) @ rx0, vectors)
-    r_bg = np.einsum("nij,kj->nki", ry1 @ rx1, vectors)
-    r_gg = np.einsum("nij,kj->nki", ry0 @ _rx(g, 2), vectors)
+    d1 = parts[1] * b1 + parts[2] * g1
+    if order == 1:
+        return Jet(parts[0], d1)
     b2, g2 = beta.d2[:, None, None], gamma.d2[:, None, None]
-    d2 = r_bb * b1**2 + 2.0 * r_bg * b1 * g1 + r_gg * g1**2 + r_b * b2 + r_g * g2
-    return Jet(val, d1, d2)
+    d2 = parts[3] * b1**2 + 2.0 * parts[4] * b1 * g1 + parts[5] * g1**2 + parts[1] * b2 + parts[2] * g2
+    return Jet(parts[0], d1, d2)

@@ -17,7 +17,7 @@ import numpy as np
 from modpkm_cnc.errors import KinematicsError, ReachError
 
 from . import biglide, orthoglide
-from .legs import Jet, dot, leg_discriminant, rotate, rotation, solve_leg, tool_rotation
+from .legs import Jet, det, dot, leg_discriminant, rotate, rotated, ry_apply, solve_leg
 from .rotation import one_leg_candidates, two_leg_newton
 
 DEG = np.pi / 180.0
@@ -280,8 +280,8 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
         score = np.linalg.norm(cand - seed_piv.base.value[:, None], axis=-1)
     else:
         dims = 2 if geom.translation == "biglide" else 3
-        home_det = np.linalg.det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
-        dets = np.linalg.det((b - sliders[:, None, trans])[..., :dims])
+        home_det = det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
+        dets = det((b - sliders[:, None, trans])[..., :dims])
         score = (np.sign(dets) != np.sign(home_det)).astype(float)
     base = np.take_along_axis(cand, _pick(ok, score)[:, None, None], axis=1)[:, 0]
 
@@ -296,7 +296,7 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
             start = np.tile([home_piv.beta.value[0], home_piv.gamma.value[0]], (n, 1))
         v = base[:, None, :] - sliders[:, puu]
         beta, gamma = two_leg_newton(v, geom.attachment[puu], geom.length[puu], start).T
-        rc = np.einsum("nij,kj->nki", tool_rotation(beta, gamma), geom.attachment[puu])
+        rc = rotated(beta, gamma, geom.attachment[puu])[0]
         bad = ~_mode_ok(geom, puu, base[:, None, :] + rc, sliders[:, puu])
         if bad.any():
             index = int(np.flatnonzero(bad)[0])
@@ -307,7 +307,7 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
     p = base.copy()
     if geom.serial_joint >= 0:
         p += q[:, geom.serial_joint, None] * geom.serial_direction
-    u = tool_rotation(beta, gamma)[:, :, 2]
+    u = rotated(beta, gamma, _Z)[0][:, 0] if geom.rotation else _Z[0]
     tip = p - geom.tool_length * u
     columns = {"X": tip[:, 0], "Y": tip[:, 1], "Z": tip[:, 2], "A": gamma / DEG, "B": beta / DEG}
     return np.stack([columns[a] for a in geom.axes], axis=-1)
@@ -338,12 +338,12 @@ def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.nda
     v = base - sliders[:, k]
     cand, margin = one_leg_candidates(v, c, float(geom.length[k]))
     _unassemblable(geom, margin, puu, "rotation")
-    r = np.einsum("nmij,j->nmi", rotation(cand), c)
+    r = ry_apply(c, np.cos(cand), np.sin(cand))  # R_y(beta)·c for both roots, (N, 2, 3)
     b = base[:, None, :] + r
     a = sliders[:, None, k]
     ok = _mode_ok(geom, puu, b[:, :, None, :], a[:, :, None, :])
     if seed_piv is not None:
-        score = np.abs(np.angle(np.exp(1j * (cand - seed_piv.beta.value[:, None]))))
+        score = np.abs((cand - seed_piv.beta.value[:, None] + np.pi) % (2 * np.pi) - np.pi)
     else:
         home_r = home_piv.r.value[0, k]
         home_arm = np.cross(_Y, home_r) @ _home_leg_vectors(geom, home_piv)[k]

@@ -11,8 +11,6 @@ import numpy as np
 
 from modpkm_cnc.errors import KinematicsError
 
-from .legs import _rx, _ry
-
 KINDS = {"revolute": (("B",), 1), "universal": (("A", "B"), 2)}
 
 
@@ -30,7 +28,25 @@ def one_leg_candidates(v: np.ndarray, c: np.ndarray, length: float) -> tuple[np.
     spread = np.arccos(np.clip(ratio, -1.0, 1.0))
     phase = np.arctan2(q, p)
     roots = np.stack([phase + spread, phase - spread], axis=-1)
-    return np.angle(np.exp(1j * roots)), 1.0 - np.abs(ratio)
+    return (roots + np.pi) % (2 * np.pi) - np.pi, 1.0 - np.abs(ratio)
+
+
+def _residuals(v: np.ndarray, c: np.ndarray, lengths: np.ndarray, beta: np.ndarray, gamma: np.ndarray):
+    """f_k = (|v_k + R c_k|² - L_k²) / L_k² and its 2×2 Jacobian in (beta, gamma), component-wise (N,)."""
+    cb, sb, cg, sg = np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
+    f, jb, jg = [], [], []
+    for k in range(2):
+        cx, cy, cz = c[k]
+        wy, wz = cy * cg - cz * sg, cy * sg + cz * cg  # R_x(gamma)·c
+        gy, gz = -cy * sg - cz * cg, cy * cg - cz * sg  # d/dgamma of it
+        bx = v[:, k, 0] + cx * cb + wz * sb
+        by = v[:, k, 1] + wy
+        bz = v[:, k, 2] - cx * sb + wz * cb
+        scale = 1.0 / lengths[k] ** 2
+        f.append((bx * bx + by * by + bz * bz) * scale - 1.0)
+        jb.append(2.0 * scale * (bx * (wz * cb - cx * sb) + bz * (-cx * cb - wz * sb)))
+        jg.append(2.0 * scale * (bx * gz * sb + by * gy + bz * gz * cb))
+    return f, jb, jg
 
 
 def two_leg_newton(
@@ -44,42 +60,30 @@ def two_leg_newton(
     :class:`KinematicsError` naming the first pose that did not converge (singular or unassemblable).
     """
     x = np.array(seed, dtype=float, copy=True)
-    scale = lengths**2
-    active = np.ones(len(x), dtype=bool)
+    index = np.arange(len(x))  # poses still iterating
     for _ in range(max_iter):
-        if not active.any():
-            break
-        xa, va = x[active], v[active]
-        ry0, rx0 = _ry(xa[:, 0], 0), _rx(xa[:, 1], 0)
-        rc = np.einsum("nij,kj->nki", ry0 @ rx0, c)
-        rb = np.einsum("nij,kj->nki", _ry(xa[:, 0], 1) @ rx0, c)
-        rg = np.einsum("nij,kj->nki", ry0 @ _rx(xa[:, 1], 1), c)
-        bv = va + rc
-        f = (np.einsum("nki,nki->nk", bv, bv) - lengths**2) / scale
-        jac = 2.0 * np.stack([np.einsum("nki,nki->nk", bv, rb), np.einsum("nki,nki->nk", bv, rg)], -1)
-        jac /= scale[None, :, None]
-        det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+        if not len(index):
+            return x
+        va = v[index]
+        (f0, f1), (b0, b1), (g0, g1) = _residuals(va, c, lengths, x[index, 0], x[index, 1])
+        det = b0 * g1 - g0 * b1
         with np.errstate(divide="ignore", invalid="ignore"):
-            step = np.stack([
-                (jac[:, 1, 1] * f[:, 0] - jac[:, 0, 1] * f[:, 1]) / det,
-                (jac[:, 0, 0] * f[:, 1] - jac[:, 1, 0] * f[:, 0]) / det,
-            ], axis=-1)
-        bad = ~np.isfinite(step).all(axis=-1)
-        step[bad] = 0.0
-        norm = np.abs(step).max(axis=-1)
-        step *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))[:, None]
-        x[active] = xa - step
-        done = norm < tol  # the step just taken was tiny: quadratic convergence makes x exact
+            step_b = (g1 * f0 - g0 * f1) / det
+            step_g = (b0 * f1 - b1 * f0) / det
+        bad = ~(np.isfinite(step_b) & np.isfinite(step_g))
         if bad.any():
-            index = int(np.flatnonzero(active)[np.flatnonzero(bad)[0]])
+            first = int(index[np.flatnonzero(bad)[0]])
             raise KinematicsError(
-                f"pose {index}: orientation forward kinematics hit a singular Jacobian "
-                "(rotation legs at a parallel singularity)", index=index, what="rotation legs")
-        idx = np.flatnonzero(active)
-        active[idx[done]] = False
-    if active.any():
-        index = int(np.flatnonzero(active)[0])
+                f"pose {first}: orientation forward kinematics hit a singular Jacobian "
+                "(rotation legs at a parallel singularity)", index=first, what="rotation legs")
+        norm = np.maximum(np.abs(step_b), np.abs(step_g))
+        damp = np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
+        x[index, 0] -= damp * step_b
+        x[index, 1] -= damp * step_g
+        index = index[norm >= tol]  # the step just taken was tiny: quadratic convergence makes x exact
+    if len(index):
+        first = int(index[0])
         raise KinematicsError(
-            f"pose {index}: orientation forward kinematics did not converge in {max_iter} Newton steps "
-            "(joint values not assemblable near the seed)", index=index, what="rotation legs")
+            f"pose {first}: orientation forward kinematics did not converge in {max_iter} Newton steps "
+            "(joint values not assemblable near the seed)", index=first, what="rotation legs")
     return x
