@@ -34,7 +34,7 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from modpkm_cnc import __version__
-from modpkm_cnc.errors import GCodeError, KinematicsError, ModpkmError
+from modpkm_cnc.errors import KinematicsError, ModpkmError
 from modpkm_cnc.service.jobs import WorkerConfig, WorkerPool, clean_results, error_info
 from modpkm_cnc.service.models import (
     MAX_BATCH,
@@ -77,8 +77,10 @@ class Settings:
     poll: float = 0.1  # s between queue polls of an idle worker
 
 
-@dataclass
+@dataclass(frozen=True)
 class _State:
+    """What the routes share, made by the lifespan."""
+
     settings: Settings
     store: JobStore
     pipeline: Pipeline
@@ -121,23 +123,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
         lock = lock_data_dir(data)
-        store = JobStore(data / "jobs.sqlite3")
-        n = store.recover(settings.max_attempts, reason="the server stopped during the job")
-        if n:
-            log.warning("recovered %d interrupted job(s)", n)
-        clean_results(store, data / "results")
         pool = None
-        if settings.workers > 0:
-            pool = WorkerPool(store, WorkerConfig(str(store.path), str(data / "results"), settings.pipeline,
-                                                  poll=settings.poll),
-                              settings.workers, max_attempts=settings.max_attempts,
-                              cancel_grace=settings.cancel_grace)
-            pool.start()
-        pipeline = load_pipeline(settings.pipeline)
-        await run_in_threadpool(_warm_up, pipeline)
-        app.state.s = _State(settings, store, pipeline, data / "results", pool,
-                             threading.BoundedSemaphore(settings.checks))
         try:
+            pipeline = load_pipeline(settings.pipeline)
+            await run_in_threadpool(_warm_up, pipeline)
+            store = JobStore(data / "jobs.sqlite3")
+            n = store.recover(settings.max_attempts, reason="the server stopped during the job")
+            if n:
+                log.warning("recovered %d interrupted job(s)", n)
+            clean_results(store, data / "results")
+            if settings.workers > 0:
+                config = WorkerConfig(str(store.path), str(data / "results"), settings.pipeline,
+                                      poll=settings.poll)
+                pool = WorkerPool(store, config, settings.workers, max_attempts=settings.max_attempts,
+                                  cancel_grace=settings.cancel_grace)
+                pool.start()
+            app.state.s = _State(settings, store, pipeline, data / "results", pool,
+                                 threading.BoundedSemaphore(settings.checks))
             yield
         finally:
             if pool is not None:
@@ -262,9 +264,7 @@ def _routes(app: FastAPI) -> None:
         _catalog(s, job.machine)
         try:
             await run_in_threadpool(_check, s, job)
-        except GCodeError as exc:
-            raise HTTPException(422, error_info(exc)) from None
-        except ModpkmError as exc:
+        except ModpkmError as exc:  # GCodeError with its line and column, or a bad machine file
             raise HTTPException(422, error_info(exc)) from None
         try:
             stored = await run_in_threadpool(
