@@ -182,6 +182,26 @@ def test_kill_9_during_a_job_loses_nothing(tmp_path):
 
 
 @pytest.mark.slow
+def test_orphaned_workers_stop_and_their_job_runs_again(tmp_path):
+    data = tmp_path / "data"
+    first = Server(data, 1)
+    location = first.submit("(standin seconds=30)\nG0 X4 Y4\n").headers["location"]
+    first.wait(location, states=("running",))
+    os.kill(first.proc.pid, signal.SIGKILL)  # the server only: its worker must notice and stop
+    first.proc.wait(10)
+    assert _group_gone(first.proc.pid), "the worker kept running without its server"
+    first.kill()
+    second = Server(data, 1)
+    try:
+        job = second.http.get(location).json()
+        assert job["state"] in ("queued", "running") and not job["cancel_requested"]
+        assert second.http.delete(location).status_code in (200, 202)  # and it can still be cancelled
+        assert second.wait(location)["state"] == "cancelled"
+    finally:
+        second.kill()
+
+
+@pytest.mark.slow
 def test_real_postprocessor_over_http(tmp_path):
     pytest.importorskip("modpkm_cnc.planning.post", reason="the planning stage is not there yet")
     s = Server(tmp_path / "data", 1, pipeline=None)  # the default pipeline

@@ -156,8 +156,10 @@ def test_run_job_honours_cancel(store, tmp_path):
 def test_run_job_stops_when_its_parent_is_gone(store, tmp_path):
     job_id = _submit(store, "(standin seconds=30)\nG0 X1\n").id
     job = store.claim(1)
-    run_job(store, StandInPipeline(), job, tmp_path / "results", alive=lambda: False)
-    assert store.get(job_id).state == "cancelled"
+    assert not run_job(store, StandInPipeline(), job, tmp_path / "results", alive=lambda: False)
+    assert store.get(job_id).state == "running"  # left for the next server to re-queue
+    store.recover(3)
+    assert store.get(job_id).state == "queued"
 
 
 def test_clean_results_keeps_only_named_results(store, tmp_path):

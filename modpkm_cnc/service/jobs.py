@@ -99,6 +99,8 @@ def run_job(store: JobStore, pipeline: Pipeline, job: Job, results_dir: Path,
             raise ModpkmError("the postprocessor finished without writing a result")
     except Cancelled:
         output.unlink(missing_ok=True)
+        if not alive():  # not a user's cancel: the server is gone and its successor re-queues the job
+            return False
         return store.finish(job, "cancelled")
     except Exception as exc:  # a failed job must never take the worker down
         output.unlink(missing_ok=True)
