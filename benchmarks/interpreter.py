@@ -18,7 +18,6 @@ relative to ../shared/gcode-corpus). Prints a markdown table.
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import shutil
 import statistics
@@ -105,19 +104,20 @@ if len(sys.argv) > 1:
     n = 0
     for _ in interpret(Path(sys.argv[1])):
         n += 1
+# VmHWM: the peak RSS of this process image only (ru_maxrss would include the forking parent's)
+print(next(ln.split()[1] for ln in open("/proc/self/status") if ln.startswith("VmHWM:")))
 """
 
 
 def child_peak_rss(program: Path | None) -> float:
     """Peak resident set size (MiB) of a fresh Python running our interpreter on ``program``."""
     argv = [sys.executable, "-c", _CHILD.format(repo=str(REPO))] + ([str(program)] if program else [])
-    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if status != 0:
-        err = proc.stderr.read().decode(errors="replace").strip().splitlines() if proc.stderr else []
-        print(f"  memory child failed: {err[-1] if err else status}", file=sys.stderr)
+    proc = subprocess.run(argv, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        err = proc.stderr.strip().splitlines()
+        print(f"  memory child failed: {err[-1] if err else proc.returncode}", file=sys.stderr)
         return float("nan")
-    return usage.ru_maxrss / 1024.0  # Linux reports KiB
+    return int(proc.stdout.split()[-1]) / 1024.0  # kB -> MiB
 
 
 def measure(rel: str, repeats: int) -> Result:
@@ -142,18 +142,17 @@ def markdown(results: list[Result], repeats: int) -> str:
     head = (
         f"Medians of {repeats} runs, one core. Lines/s = physical lines of the file / wall time. "
         "rs274: whole process; ours: in-process iteration over the moves; pygcode: `Line()` per line. "
-        "RSS: peak resident memory of a child running ours (base = import only).\n\n"
+        "RSS: peak resident memory (VmHWM) of a child running ours (base = import only).\n\n"
         "| program | lines | moves | ours lines/s | rs274 lines/s | pygcode lines/s | ours/rs274 "
-        "| ours/pygcode | RSS base MiB | RSS 1× MiB | RSS 4× MiB | (4×−base)/(1×−base) |\n"
+        "| ours/pygcode | RSS base MiB | RSS 1× MiB | RSS 4× MiB | 4× − 1× MiB |\n"
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n"
     )
     rows = []
     for r in results:
-        growth = (r.rss_4x - r.rss_base) / (r.rss_1x - r.rss_base) if r.rss_1x > r.rss_base else float("nan")
         rows.append(
             f"| `{r.program}` | {r.lines} | {r.moves} | {r.ours:,.0f} | {r.rs274:,.0f} | {r.pygcode:,.0f} "
             f"| {r.ours / r.rs274:.2f} | {r.ours / r.pygcode:.1f} | {r.rss_base:.0f} | {r.rss_1x:.0f} "
-            f"| {r.rss_4x:.0f} | {growth:.2f} |"
+            f"| {r.rss_4x:.0f} | {r.rss_4x - r.rss_1x:+.1f} |"
         )
     return head + "\n".join(rows) + "\n"
 
