@@ -196,6 +196,18 @@ def test_worker_crash_is_recovered(client):
     assert wait(client, newest)["state"] == "succeeded"
 
 
+def test_a_job_that_ignores_its_cancel_is_killed(tmp_path):
+    with _client(tmp_path, workers=1, cancel_grace=0.5) as c:
+        location = submit(c, program="(standin stubborn=60)\nG0 X1\n").headers["location"]
+        wait(c, location, states=("running",))
+        assert c.delete(location).status_code == 202
+        began = time.monotonic()
+        assert wait(c, location, timeout=10)["state"] == "cancelled"
+        assert time.monotonic() - began < 5
+        # the worker was replaced and takes the next job
+        assert wait(c, submit(c).headers["location"], timeout=20)["state"] == "succeeded"
+
+
 def test_listing_is_paged(client):
     page = client.get("/jobs", params={"limit": 2}).json()
     assert len(page["items"]) == 2 and page["total"] >= 2

@@ -5,7 +5,8 @@ joints are the axes shifted by 100 mm, a line-oriented G-code check, and a "post
 moves between the programmed points at the servo rate (10 ms per 1 mm, at least 50 ms per move) and
 writes them with the real MCAP writer. Control comments make test jobs behave on purpose:
 ``(standin seconds=S)`` spends S s of wall time (checking cancellation), ``(standin fail)`` fails with
-a :class:`PlanningError` at that line, ``(standin crash)`` kills the worker process.
+a :class:`PlanningError` at that line, ``(standin crash)`` kills the worker process, and
+``(standin stubborn=S)`` sleeps S s without looking at cancellation.
 
 Start a server on it with ``modpkm-cnc serve --pipeline modpkm_cnc.service.standin:StandInPipeline``.
 """
@@ -90,6 +91,8 @@ class StandInPipeline:
                     os._exit(70)
                 if name == "seconds":
                     _busy(value, lambda f: progress("plan", f), cancelled)
+                if name == "stubborn":
+                    time.sleep(value)
         progress("plan", 1.0)
         points = _points(self._moves(program_name, text), len(info.axes))
         rate = float(options.get("servo_rate", 1000.0))
