@@ -134,6 +134,9 @@ def main() -> int:
                     if line.startswith('{"index"'):
                         n += len(json.loads(line)["t"])
             stream_rows.append((block, n, n / (time.perf_counter() - t0)))
+        t0 = time.perf_counter()
+        csv_rows = http.get(f"{long_loc}/result.csv").text.count("\n") - 1
+        csv_rate = csv_rows / (time.perf_counter() - t0)
 
         sp50, sp99 = _pcts([s for s, _, _ in subs])
         qp50, qp99 = _pcts(polls)
@@ -149,6 +152,7 @@ def main() -> int:
         samples = (long_job.get("summary") or {}).get("samples")
         for block, n, rate in stream_rows:
             print(f"| stream, {block} samples per line: samples/s ({n} of {samples}) | {rate:,.0f} |")
+        print(f"| result.csv: rows/s ({csv_rows} rows) | {csv_rate:,.0f} |")
     finally:
         http.close()
         os.killpg(proc.pid, signal.SIGTERM)

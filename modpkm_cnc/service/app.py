@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import fcntl
-import io
 import json
 import logging
 import re
@@ -421,9 +420,9 @@ async def _ndjson(header: dict, blocks: Iterator, realtime: bool) -> AsyncIterat
 def _csv(path: Path, names: tuple[str, ...], rate: float) -> Iterator[str]:
     yield ",".join(("t", *names)) + "\n"
     for _, t, q in iter_samples(path, 0, rate):
-        buf = io.StringIO()
-        np.savetxt(buf, np.column_stack([t, q]), delimiter=",", fmt="%.10g")
-        yield buf.getvalue()
+        # One formatting operation per block (twice as fast as np.savetxt's loop over rows).
+        row = ",".join(["%.10g"] * (1 + q.shape[1])) + "\n"
+        yield (row * len(t)) % tuple(np.column_stack([t, q]).ravel().tolist())
 
 
 def _document_job_body(app: FastAPI) -> None:
