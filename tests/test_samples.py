@@ -33,6 +33,28 @@ BAD = [  # program, machine, line the header names, what the error must say
 ]
 
 
+def recheck_stream(out: Path, m, summary):
+    """Independent checks of a written joint stream; returns it. The servo clock has every tick once
+    and the cycle time is the end of the last motion; finite differences stay within the true limits
+    (the mean velocity over a tick is a velocity the actuator had, and so is the mean acceleration); the
+    streamed velocity is the derivative of the streamed position (|Δq/Δt - mean q̇| <= amax·Δt)."""
+    s = read_joint_stream(out)
+    rate = summary.servo_rate_hz
+    dt = 1.0 / rate
+    np.testing.assert_array_equal(s.t, np.arange(s.t.size) / rate)
+    assert s.t[-1] - dt < summary.cycle_time_s <= s.t[-1]
+    assert summary.samples == s.t.size and s.joint_names == m.joint_names
+    fd_v = np.diff(s.q, axis=0) / dt
+    fd_a = np.diff(s.qd, axis=0) / dt
+    assert np.all(np.abs(fd_v) <= m.vmax * (1 + 1e-6))
+    assert np.all(np.abs(fd_a) <= m.amax * (1 + 1e-6))
+    mean_v = 0.5 * (s.qd[1:] + s.qd[:-1])
+    assert np.all(np.abs(fd_v - mean_v) <= m.amax * dt * (1 + 1e-6))
+    assert np.all(np.abs(s.qd) <= m.vmax) and np.all(np.abs(s.qdd) <= m.amax * (1 + 1e-9))
+    np.testing.assert_array_equal(s.qd[[0, -1]], 0.0)
+    return s
+
+
 def test_every_sample_is_covered_and_documents_its_machine():
     files = sorted(p.name for p in SAMPLES.glob("*.ngc"))
     assert files == sorted({g[0] for g in GOOD} | {b[0] for b in BAD})
@@ -47,28 +69,9 @@ def test_sample_posts_and_its_stream_rechecks(tmp_path, name, machine, end):
     m = load_machine(machine)
     out = tmp_path / "out.mcap"
     summary = post(SAMPLES / name, machine, out)
-    s = read_joint_stream(out)
-    rate = summary.servo_rate_hz
-    dt = 1.0 / rate
-
-    # One clock, every tick once; the cycle time is the end of the last motion.
-    np.testing.assert_array_equal(s.t, np.arange(s.t.size) / rate)
-    assert s.t[-1] - dt < summary.cycle_time_s <= s.t[-1]
-    assert summary.samples == s.t.size and s.joint_names == m.joint_names
-
-    # Finite differences against the true limits: the mean velocity over a tick is a velocity the
-    # actuator had, and so is the mean acceleration.
-    fd_v = np.diff(s.q, axis=0) / dt
-    fd_a = np.diff(s.qd, axis=0) / dt
-    assert np.all(np.abs(fd_v) <= m.vmax * (1 + 1e-6))
-    assert np.all(np.abs(fd_a) <= m.amax * (1 + 1e-6))
-    # The streamed velocity is the derivative of the streamed position: |Δq/Δt - mean q̇| <= amax·Δt.
-    mean_v = 0.5 * (s.qd[1:] + s.qd[:-1])
-    assert np.all(np.abs(fd_v - mean_v) <= m.amax * dt * (1 + 1e-6))
-    assert np.all(np.abs(s.qd) <= m.vmax) and np.all(np.abs(s.qdd) <= m.amax * (1 + 1e-9))
+    s = recheck_stream(out, m, summary)
 
     # Rest at both ends, at the programmed poses (program zero = workspace centre by default).
-    np.testing.assert_array_equal(s.qd[[0, -1]], 0.0)
     origin = np.array(summary.origin)
     np.testing.assert_allclose(m.forward(s.q[:1])[0], origin, atol=1e-6)
     np.testing.assert_allclose(m.forward(s.q[-1:])[0], origin + np.array(end, dtype=float), atol=1e-6)
