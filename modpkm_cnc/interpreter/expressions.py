@@ -237,7 +237,9 @@ def read_unary(s: str, i: int, params: ParameterSource) -> tuple[float, int]:
 
 
 def _read_operator(s: str, i: int) -> tuple[str, int]:
-    c = s[i] if i < len(s) else ""
+    if i >= len(s):
+        raise ParseError(i, "Unclosed expression (expected ']')")
+    c = s[i]
     if c == "*":
         return ("**", i + 2) if s.startswith("**", i) else ("*", i + 1)
     if c in "/+-]":
@@ -245,8 +247,6 @@ def _read_operator(s: str, i: int) -> tuple[str, int]:
     for op in _WORD_OPERATORS:
         if s.startswith(op, i):
             return op, i + len(op)
-    if not c:
-        raise ParseError(i, "Unclosed expression (expected ']')")
     raise ParseError(i, f"Unknown operation {s[i:i + 4]!r} (expected an operator or ']')")
 
 

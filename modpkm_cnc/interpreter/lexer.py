@@ -30,7 +30,7 @@ _O_KEYWORDS = (
     "endrepeat", "endwhile", "continue", "endsub", "elseif", "repeat", "return", "endif", "break",
     "while", "call", "else", "sub", "do", "if",
 )
-WORD_LETTERS = frozenset("abcdfhijklpqrstxyzuvw@^$e")  # letters with a value (besides g, m)
+WORD_LETTERS = frozenset("abcdfhijklpqrstxyzuvw@^$")  # letters with a value (besides g, m)
 
 
 class Block:
