@@ -48,6 +48,7 @@ POS_TOL = 1e-3  # mm / deg, on top of the trace's print resolution
 PRINT_HALF_ULP = 0.5e-4  # rs274 prints %.4f in program units
 FEED_REL_TOL = 1e-4
 PROGRAM_SUFFIXES = (".ngc", ".nc", ".gcode", ".mpf", ".tap")
+SLOW_LINES = 40_000  # programs longer than this (and large/) are marked slow
 
 
 # --------------------------------------------------------------------------------------------------
@@ -626,7 +627,7 @@ class Case:
     expected: Path | None = None  # rs274 trace shipped with an interp_tests case
     bad: bool = False  # an interp_tests/bad case: must be rejected
     expected_error: str = ""
-    large: bool = False
+    large: bool = False  # large/ or over SLOW_LINES lines: marked slow
     parameters: tuple[tuple[int, float], ...] = ()  # initial numbered parameters, mm/deg
 
     def tools(self) -> dict[int, Tool]:
@@ -645,7 +646,8 @@ def corpus_cases(root: Path = CORPUS_DIR) -> list[Case]:
     for folder in sorted(p for p in root.iterdir() if p.is_dir() and p.name != "interp_tests"):
         for prog in sorted(folder.iterdir()):
             if prog.suffix.lower() in PROGRAM_SUFFIXES:
-                cases.append(Case(_rel(prog, root), prog, large=folder.name == "large"))
+                big = folder.name == "large" or _line_count(prog) > SLOW_LINES
+                cases.append(Case(_rel(prog, root), prog, large=big))
     tests = root / "interp_tests"
     for script in sorted(tests.rglob("test.sh")):
         case = _interp_case(script, root)
@@ -658,6 +660,11 @@ def corpus_cases(root: Path = CORPUS_DIR) -> list[Case]:
         expected = first[1:] if first.startswith(";") else first[1:-1] if first.startswith("(") else ""
         cases.append(Case(_rel(prog, root), prog, bad=True, expected_error=expected.strip()))
     return cases
+
+
+def _line_count(path: Path) -> int:
+    with path.open("rb") as f:
+        return sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
 
 
 def _rel(path: Path, root: Path) -> str:
