@@ -176,6 +176,83 @@ def test_program_starts_at_the_machine_origin(rs274, tmp_path: Path) -> None:
     assert outcome.status == "match", f"{outcome.status}: {outcome.detail}"
 
 
+# Small programs, one feature group each, compared with rs274 like the corpus (the corpus is CAM-heavy;
+# these reach the corners: rotated work offsets, arc formats in all planes, G52/G92.x, inverse time,
+# rotary feeds, dynamic tool offsets, spindle/coolant states, every drilling cycle, polar, units,
+# O-word control flow, path modes and homes).
+FEATURE_TOURS = {name: "\n".join(lines) + "\n" for name, lines in {
+    "rotated-wcs-arcs": (
+        "G21 G90 G17 F500", "G10 L2 P2 X10 Y5 Z0 R30", "G55 G0 X0 Y0 Z1", "G2 X10 Y0 R5",
+        "G3 X0 Y0 I-5 J0 P2", "G1 X3 Y4", "G92 X0 Y0", "G1 X1 Y1", "G92.1", "G54 G0 X0 Y0", "M2",
+    ),
+    "arc-distance-modes": (
+        "G21 G90 G17 F500", "G0 X0 Y0", "G91.1 G2 X5 Y5 I5 J0", "G90.1 G3 X5 Y-5 I5 J0",
+        "G91.1 G2 X15 Y-5 R-6", "M2",
+    ),
+    "planes-r-format": (
+        "G21 G90 F300", "G0 X0 Y0 Z0", "G18 G2 X10 Z5 R8", "G3 X0 Z0 R-8", "G19 G3 Y10 Z0 R6",
+        "G2 Y0 Z0 J-5 K0", "G17 G2 X0 Y0 I5 J0 Z-2 P3", "M2",
+    ),
+    "g52-g92": (
+        "G21 G90 F300", "G0 X1 Y1 Z1", "G52 X3 Y4", "G0 X1 Y1", "G52 X0 Y0", "G92 X0 Y0 Z0", "G0 X5",
+        "G92.2", "G0 X5", "G92.3", "G0 X6", "G92.1", "G0 X7", "M2",
+    ),
+    "inverse-time": (
+        "G21 G90 F300", "G0 X0 Y0 Z0", "G93 G2 X20 Y0 R10 F3", "G1 X30 A45 F2", "G1 A90 F4",
+        "G18 G3 X40 Z0 R5 F1", "G17 G94 G1 X0 F100", "M2",
+    ),
+    "rotary-feeds": (
+        "G21 G90 G94", "G0 X0 A0", "G1 A90 F100", "G1 X40 B10 F200", "G20 G1 A0 F50", "G1 X2 C10", "G21",
+        "G91 G1 X-5 A-10 F300", "G90 M2",
+    ),
+    "tool-offsets": (
+        "G21 G90 F100", "T3 M6", "G43 H3", "G0 X1 Z1", "G43.1 Z2.5", "G1 X0", "G43 H7", "G1 Y1", "G49",
+        "G1 Y0", "T5 M6 G43", "G1 Z3", "G43.2 H3", "G1 Z2", "M2",
+    ),
+    "spindle-coolant": (
+        "G21 G90 F100", "M3 S1000", "G1 X1", "S3000", "G1 X2", "M4", "G1 X3", "M5", "S100", "M3", "M7",
+        "M8", "G1 X4", "M9", "M8", "G4 P0.25", "M1", "M0", "T2 M6", "G1 X5", "M2",
+    ),
+    "drill-cycles": (
+        "G21 G90 F100 M3 S1000", "G0 Z5", "G98 G81 X5 Y5 Z-3 R2", "G83 X5 Y10 Z-3 R2 Q1",
+        "G99 G73 X10 Y5 Z-3 R2 Q1", "G82 X15 Y5 Z-3 R2 P0.5", "G85 X20 Y5 Z-3 R2", "G86 X25 Y5 Z-3 R2 P0.2",
+        "G89 X30 Y5 Z-3 R2 P0.2", "G91 G81 X2 Y0 Z-3 R2 L3", "G90 G80", "G18 G98 G81 X0 Y-3 Z0 R2",
+        "G17 G80", "M2",
+    ),
+    "polar": (
+        "G21 G90 F100", "G0 X0 Y0", "G0 @10 ^45 Z5", "G1 @12 ^60", "G1 ^90", "G91 G1 @2", "G90 M2",
+    ),
+    "units": (
+        "G20 G90", "G0 X1 Y1", "G1 X2 F20", "G21 G1 X0", "F100 G20", "G1 X1", "G10 L2 P1 X0.5", "G1 X2",
+        "G21 G1 Y0", "M2",
+    ),
+    "subroutines-loops": (
+        "G21 G90 F100", "#<r> = 4", "o10 repeat [3]", "  G91 G2 X[2*#<r>] Y0 R#<r>", "o10 endrepeat", "G90",
+        "o20 sub", "  G1 X#1 Y#2", "  o20 return [#1 + #2]", "o20 endsub", "o20 call [1] [2]",
+        "G1 Z#<_value>", "#1 = 0", "o30 while [#1 LT 5]", "  #1 = [#1 + 1]", "  o31 if [#1 EQ 3]",
+        "    o30 continue", "  o31 endif", "  G1 X#1 Y[#1 * #1]", "o30 endwhile", "o40 do", "  G1 Z[#1]",
+        "  #1 = [#1 - 2]", "o40 while [#1 GT 0]", "M2",
+    ),
+    "path-modes-homes": (
+        "G21 G90 F100", "G64 P0.01 Q0.005", "G1 X1 Y0", "G61", "G1 X2", "G61.1", "G1 X3", "G64", "G1 X4",
+        "G28.1", "G30.1", "G0 X10", "G28 X1", "G30 Z2", "G53 G0 X3", "M2",
+    ),
+    "modal-motion-repeat": (
+        "G21 G90 F100", "G1 X1", "Y2", "Z3", "G0", "X4", "G2 X6 Y2 R1", "X8 Y2 R1", "G91", "G1 X1 Y1",
+        "G90 M30",
+    ),
+}.items()}
+
+
+@pytest.mark.rs274
+@pytest.mark.parametrize("name", FEATURE_TOURS)
+def test_feature_tour_matches_rs274(name: str, rs274, tmp_path: Path) -> None:
+    program = tmp_path / f"{name}.ngc"
+    program.write_text(FEATURE_TOURS[name])
+    outcome = R.evaluate(R.Case(name, program))
+    assert outcome.status == "match" and outcome.ref > 2, f"{outcome.status}: {outcome.detail}"
+
+
 @pytest.mark.corpus
 @pytest.mark.rs274
 def test_reference_g53_moves_land_where_the_program_comments_say(rs274, corpus_dir: Path) -> None:
