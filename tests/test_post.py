@@ -62,6 +62,14 @@ def test_one_clock_without_gaps_or_repeats_at_the_servo_rate(tmp_path):
     assert summary.runs == 2
 
 
+def test_a_program_that_never_moves_still_has_its_dwell_on_the_clock(tmp_path, biglide3):
+    summary, s, _ = _post(tmp_path, "G21\nG4 P0.5\nM2\n")
+    assert summary.runs == 0 and summary.cycle_time_s == pytest.approx(0.5)
+    assert s.t[-1] == pytest.approx(0.5) and np.all(s.qd == 0)
+    np.testing.assert_allclose(_fk(biglide3, s.q[0]), default_origin(biglide3), atol=1e-9)
+    assert summary.psi_max.value is None
+
+
 def test_feed_override_slows_a_feed_limited_program(tmp_path):
     text = "G21 G90 G94\nG1 X100 F600\nM2\n"  # 10 mm/s: the feed, not the actuators, limits
     slow = _post(tmp_path, text, feed_override=0.5)[0].cycle_time_s
@@ -150,7 +158,7 @@ def test_progress_reports_stages_in_order_with_fractions(tmp_path):
     stages = [s for s, _ in seen]
     assert stages[0] == "interpret" and stages[-1] == "write" and "plan" in stages
     plan = [f for s, f in seen if s == "plan"]
-    assert plan == sorted(plan) and all(0 <= f <= 1 for _, f in seen)
+    assert plan == sorted(plan) and plan[-1] == 1.0 and all(0 <= f <= 1 for _, f in seen)
     assert seen[-1] == ("write", 1.0)
 
 

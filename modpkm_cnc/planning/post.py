@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from modpkm_cnc.errors import Cancelled, GCodeError, PlanningError
+from modpkm_cnc.errors import Cancelled, GCodeError, KinematicsError, PlanningError
 from modpkm_cnc.output import JointStreamWriter
 from modpkm_cnc.planning.sampling import new_report, sample_run
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
@@ -332,7 +332,10 @@ def post(
             t_end += plan.duration
             clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
             report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
+        report("plan", 1.0)
         cond.flush()
+        if clock.q is None:  # nothing moved: the machine waits at the program zero
+            clock.rest_at(_rest_pose(mach, origin, name))
         # The stream ends on the first tick at or after the end, at rest on the final pose.
         clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
         summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
@@ -340,6 +343,15 @@ def post(
         report("write", 1.0)
         writer.finish(summary.to_dict())
     return summary
+
+
+def _rest_pose(machine: Machine, origin: np.ndarray, name: str) -> np.ndarray:
+    """Actuator position of the program zero (for a program that never moves)."""
+    try:
+        return machine.inverse(origin[None])[0]
+    except KinematicsError as exc:
+        raise PlanningError(f"the program zero {origin.tolist()} is not a pose of the machine: {exc}",
+                            file=name) from exc
 
 
 def _with_tool(machine: Machine, run: Run, cache: dict[float, Machine]) -> Machine:
