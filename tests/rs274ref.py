@@ -398,7 +398,10 @@ def _arc(canon: _Canon, line: int, v: list[float], start: Vec6) -> Rec:
     c[first], c[second] = v[2], v[3]
     centre = canon.to_machine(c)
     i, j = sorted((first, second))  # our centre is in XY / XZ / YZ order
-    rec = Rec("arc", line, end=end, center=(centre[i], centre[j]), plane=canon.plane, turns=int(v[4]),
+    # An XY rotation turns a G18/G19 arc out of the machine plane: no XZ/YZ arc can equal it.
+    plane = f"{canon.plane} turned {canon.rotation:g} deg about Z" if canon.rotation and canon.plane != "XY" \
+        else canon.plane
+    rec = Rec("arc", line, end=end, center=(centre[i], centre[j]), plane=plane, turns=int(v[4]),
               tool_offset=canon.tool, tol=canon.tol, feed_tol=_feed_tol(canon), feed_floor=_feed_floor(canon))
     return replace(rec, feed=_ref_feed(canon, start, end, rec))
 

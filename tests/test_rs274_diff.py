@@ -213,6 +213,13 @@ FEATURE_TOURS = {name: "\n".join(lines) + "\n" for name, lines in {
         "G21 G90 F100", "M3 S1000", "G1 X1", "S3000", "G1 X2", "M4", "G1 X3", "M5", "S100", "M3", "M7",
         "M8", "G1 X4", "M9", "M8", "G4 P0.25", "M1", "M0", "T2 M6", "G1 X5", "M2",
     ),
+    "tool-table-writes": (
+        "G21 G90 F100", "M3 S1000", "G1 X1", "T2 M6", "G1 X2", "M3", "G1 X3", "G10 L20 P2 X5 Y5",
+        "G55 G1 X0 Y0", "G10 L1 P3 Z7", "T3 M6 G43", "G1 Z0", "G10 L10 P3 Z2", "G43 H3", "G1 Z1", "M2",
+    ),
+    "rotated-wcs-xz-arc": (  # the XY rotation tilts the XZ arc plane: ours must reject it or match
+        "G21 G90 F100", "G10 L2 P1 R30", "G0 X0 Y0 Z0", "G18 G2 X10 Z0 R5", "M2",
+    ),
     "drill-cycles": (
         "G21 G90 F100 M3 S1000", "G0 Z5", "G98 G81 X5 Y5 Z-3 R2", "G83 X5 Y10 Z-3 R2 Q1",
         "G99 G73 X10 Y5 Z-3 R2 Q1", "G82 X15 Y5 Z-3 R2 P0.5", "G85 X20 Y5 Z-3 R2", "G86 X25 Y5 Z-3 R2 P0.2",
@@ -250,6 +257,8 @@ def test_feature_tour_matches_rs274(name: str, rs274, tmp_path: Path) -> None:
     program = tmp_path / f"{name}.ngc"
     program.write_text(FEATURE_TOURS[name])
     outcome = R.evaluate(R.Case(name, program))
+    if name == "rotated-wcs-xz-arc" and outcome.status == "ours_error":
+        return  # rejecting what our Move cannot represent is right
     assert outcome.status == "match" and outcome.ref > 2, f"{outcome.status}: {outcome.detail}"
 
 
