@@ -117,14 +117,12 @@ def grid(lo: np.ndarray, hi: np.ndarray, points: int) -> np.ndarray:
 @dataclass(frozen=True, eq=False)
 class Field:
     """Indices over arbitrary poses for maps, NaN where out of reach: ``psi`` (N, naxes), ``kappa``,
-    signed ``parallel`` (normalised det A), ``serial`` (N, K) signed (b - a)·e / L per leg (NaN when out
-    of reach), ``reach`` (N, K) the leg discriminants / L² (0 on the serial-singular curves) and
-    ``in_stroke`` (N,) bool."""
+    signed ``parallel`` (normalised det A), ``reach`` (N, K) the leg discriminants / L² (0 on the
+    serial-singular curves, where a link is perpendicular to its rail) and ``in_stroke`` (N,) bool."""
 
     psi: np.ndarray
     kappa: np.ndarray
     parallel: np.ndarray
-    serial: np.ndarray
     reach: np.ndarray
     in_stroke: np.ndarray
 
@@ -138,9 +136,6 @@ def field(geom: model.Geometry, stroke: np.ndarray, poses: np.ndarray) -> Field:
     q, piv = model.inverse(geom, safe)
     a_norm = model.normalised_rows(geom, model.matrices(geom, piv, q.value)[0])
     cond = conditioning(geom, piv, q.value)
-    ba = model.leg_vectors(geom, piv, q.value)
-    serial = dot(ba, geom.direction) / geom.length
     in_stroke = ((q.value >= stroke[:, 0]) & (q.value <= stroke[:, 1])).all(axis=-1)
     nan = np.where(ok, 1.0, np.nan)
-    return Field(cond.psi * nan[:, None], cond.kappa * nan, det(a_norm) * nan,
-                 serial * nan[:, None], reach, in_stroke & ok)
+    return Field(cond.psi * nan[:, None], cond.kappa * nan, det(a_norm) * nan, reach, in_stroke & ok)

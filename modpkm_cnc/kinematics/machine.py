@@ -184,8 +184,8 @@ _SCHEMA: dict[str, set[str]] = {
     "translation": {"kind", "plane_z"},
     "rotation": {"kind", "lever_arm"},
     "tool": {"length"},
-    "actuators": set(),
-    "workspace": {"home", *AXIS_ORDER},
+    "actuators": set(),  # one table per actuator, keys in _ACTUATOR_KEYS
+    "workspace": set(),  # home and one range per axis of machine.axes
     "conditioning": {"psi", "kappa_max", "serial_margin_min", "parallel_margin_min"},
     "path": {"path_tolerance", "orientation_tolerance"},
 }

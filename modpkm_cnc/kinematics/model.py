@@ -95,8 +95,8 @@ def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
     """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg."""
     arrays = (poses, d1, d2)
     beta, gamma = _column(geom, arrays, "B", DEG), _column(geom, arrays, "A", DEG)
-    t = Jet(*(None if a is None else np.stack([
-        _column(geom, arrays, c, 1.0)[k] for c in "XYZ"], axis=-1) for k, a in enumerate(arrays)))
+    xyz = [_column(geom, arrays, c, 1.0) for c in "XYZ"]
+    t = Jet(*(None if a is None else np.stack([c[k] for c in xyz], axis=-1) for k, a in enumerate(arrays)))
     if geom.rotation:
         u = rotate(beta, gamma, _Z)
         u = Jet(*(None if x is None else x[:, 0] for x in u))
