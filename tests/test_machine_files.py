@@ -145,3 +145,11 @@ def test_serial_axis_on_orthoglide_rejected(tmp_path):
     with pytest.raises(MachineFileError) as info:
         _load(tmp_path, text)
     assert info.value.key == "actuators.q4" and "biglide only" in info.value.message
+
+
+def test_error_names_the_line(tmp_path):
+    text = mutate("direction = [1.0, 0.0, 0.0]", "direction = [1.0, 0.1, 0.0]")
+    line = text.splitlines().index("direction = [1.0, 0.1, 0.0]") + 1
+    with pytest.raises(MachineFileError) as info:
+        _load(tmp_path, text)
+    assert info.value.message.endswith(f"(line {line})")

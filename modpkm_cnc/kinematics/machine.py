@@ -203,7 +203,28 @@ class _Reader:
         self.source, self.name, self.text = source, name, text
 
     def fail(self, key: str, message: str) -> MachineFileError:
-        return MachineFileError(self.source, key, message)
+        line = self.line_of(key)
+        return MachineFileError(self.source, key, f"{message} (line {line})" if line else message)
+
+    def line_of(self, key: str) -> int:
+        """1-based line of a dotted key (its table header, then its own line), 0 when not written."""
+        parts = key.split(".") if key else []
+        lines = self.text.splitlines()
+        for split in range(len(parts), 0, -1):
+            header, leaf = ".".join(parts[:split]), parts[split:]
+            start = next((i for i, text in enumerate(lines) if text.strip().startswith(f"[{header}]")), None)
+            if start is None:
+                continue
+            if not leaf:
+                return start + 1
+            for i in range(start + 1, len(lines)):
+                stripped = lines[i].strip()
+                if stripped.startswith("["):
+                    break
+                if stripped.split("=", 1)[0].strip() == leaf[0]:
+                    return i + 1
+            return start + 1
+        return 0
 
     def table(self, data: dict, key: str, required: bool = True) -> dict:
         value = data.get(key.rsplit(".", 1)[-1])
