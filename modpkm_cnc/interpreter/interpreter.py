@@ -97,7 +97,8 @@ class InterpreterOptions:
     ``subroutine_path``: extra folders searched for ``o<name> call`` files after the program's own.
     ``block_delete``: skip lines starting with ``/`` (LinuxCNC's switch, off by default).
     ``require_program_end``: a program must end with M2/M30 or ``%`` (LinuxCNC's rule).
-    ``parameters``: initial numbered parameters (like a LinuxCNC .var file), program units.
+    ``parameters``: initial numbered parameters (like a LinuxCNC .var file); offsets and home
+    positions (#5161.., #5181.., #5211.., #5221..) are machine units: mm and degrees.
     """
 
     tool_table: Mapping[int, tuple[float, float, float]] | None = None
@@ -251,6 +252,7 @@ class Interpreter:
         self.rot_cs = (1.0, 0.0)
         self.tlo_shift = [0.0, 0.0, 0.0]  # G43/G49 shifts of cur since the last move (see _m_codes)
         self._update_offsets()
+        self.cur = self.to_program((0.0,) * 6)  # the machine starts at G53 zero, as rs274
         self.tlo = (0.0, 0.0, 0.0)
         self.inch = False
         self.scale = 1.0
@@ -408,7 +410,7 @@ class Interpreter:
         """Writing an offset parameter changes the stored offset (as LinuxCNC's G10 would)."""
         if 5221 <= key <= 5389 and (key - 5221) % 20 < 6:
             index, k = (key - 5221) // 20 + 1, (key - 5221) % 20
-            self.coord[index][k] = self._from_prog(k, value)
+            self.coord[index][k] = value  # offset parameters are machine units (mm)
             if index == self.coord_index:
                 self._set_origin(index)
         elif 5230 <= key <= 5390 and (key - 5230) % 20 == 0:
@@ -425,9 +427,12 @@ class Interpreter:
         return (c[0] + o[0], c[1] + o[1], c[2] + o[2], c[3] + o[3], c[4] + o[4], c[5] + o[5])
 
     def emit(self, kind: str, **kw) -> None:
+        end = self._end()
+        if not all(map(math.isfinite, end)) or not all(map(math.isfinite, kw.get("center") or ())):
+            raise self.error("position out of range (a coordinate is not a finite number)")
         if kind in _MOTION_KINDS:
             self.tlo_shift[0] = self.tlo_shift[1] = self.tlo_shift[2] = 0.0
-        self.out.append(Move(self.line, kind, self._end(), self.axes, path_mode=self.path_mode,
+        self.out.append(Move(self.line, kind, end, self.axes, path_mode=self.path_mode,
                              p_tol=self.p_tol, q_tol=self.q_tol, tool_offset=self.tlo,
                              feed_mode="inverse_time" if self.inverse else "per_minute", **kw))
 
@@ -1223,7 +1228,7 @@ class Interpreter:
             base = 5161 if code == 281 else 5181
             end = self._end()
             for k in range(6):
-                self.params.numbered[base + k] = self._to_prog(k, end[k] + (self.tlo[k] if k < 3 else 0))
+                self.params.numbered[base + k] = end[k] + (self.tlo[k] if k < 3 else 0.0)
         elif code in (920, 520):
             g92 = list(self.g92)
             for a, k in _AXIS_INDEX.items():
@@ -1243,14 +1248,14 @@ class Interpreter:
             self.params.numbered[5210] = 0.0
         elif code == 923:
             p = self.params.numbered
-            self._set_g92([self._from_prog(k, p.get(5211 + k, 0.0)) for k in range(6)])
+            self._set_g92([p.get(5211 + k, 0.0) for k in range(6)])
             p[5210] = 1.0
 
     def _store_g92(self, enabled: bool) -> None:
         p = self.params.numbered
         p[5210] = 1.0 if enabled else 0.0
         for k in range(6):
-            p[5211 + k] = self._to_prog(k, self.g92[k])
+            p[5211 + k] = self.g92[k]
 
     def _g10(self, block: Block) -> None:
         words = block.words
@@ -1278,7 +1283,7 @@ class Interpreter:
                         org[k] = v
                     else:
                         org[k] = self.cur[k] + self.coord[self.coord_index][k] - v
-                    self.params.numbered[5201 + 20 * index + k] = self._to_prog(k, org[k])
+                    self.params.numbered[5201 + 20 * index + k] = org[k]
             if index == self.coord_index:
                 self._set_origin(index)
         elif ell in (1, 10, 11):
@@ -1305,7 +1310,7 @@ class Interpreter:
         end = list(self._end())
         for a in given:
             k = _AXIS_INDEX[a]
-            home = self._from_prog(k, self.params.numbered.get(base + k, 0.0))
+            home = self.params.numbered.get(base + k, 0.0)
             end[k] = home - (self.tlo[k] if k < 3 else 0.0)
         self.cur = self.to_program(end)
         del start
@@ -1473,10 +1478,11 @@ class Interpreter:
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
 # one pass over a raw line: (letter, number, "") per word, or ("", "", char) for anything else
-_FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d+\.?\d*|\.\d+))[ \t\r\n]*"
+_FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))"
+                          r"[ \t\r\n]*"
                           r"|[ \t\r\n]+|(.)")
 _FAST_LETTERS = frozenset("xyzabcfijkrp")
-_NUM = r"[ \t]*([-+]?(?:\d+\.?\d*|\.\d+))[ \t]*"
+_NUM = r"[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*"  # long numbers: full reader
 _CANON_LINE = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([01])(?![\d.])[ \t]*)?"
                          + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?\n?")
 _FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}

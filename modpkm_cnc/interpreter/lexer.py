@@ -23,7 +23,7 @@ from modpkm_cnc.interpreter.expressions import (
     read_value,
 )
 
-_FAST_LINE = re.compile(r"(?:n\d+)?(?:[abcdfghijklmpqrstxyz][-+]?(?:\d+\.?\d*|\.\d+))*")
+_FAST_LINE = re.compile(r"(?:n\d+)?(?:[abcdfghijklmpqrstxyz][-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))*")
 _FAST_WORD = re.compile(r"([a-z])([-+]?[\d.]+)")
 _LINE_NUMBER = re.compile(r"n[\d.]*")
 _O_KEYWORDS = (
@@ -188,15 +188,21 @@ def _parse_slow(norm: str, comments: tuple[str, ...], params: ParameterSource) -
             if j >= n or s[j] != "=":
                 raise ParseError(j, "Equal sign missing in parameter setting")
             value, i = read_value(s, j + 1, params)
+            if not math.isfinite(value):
+                raise ParseError(start, f"Number out of range in parameter setting: {value}")
             block.assigns.append((key, value))
             continue
         if c == "g":
             value, i = read_value(s, i + 1, params)
+            if not math.isfinite(value):
+                raise ParseError(start, "Unknown G code used (number out of range)")
             block.g.append(_g_code(value, start))
             block.gpos.append(start)
             continue
         if c == "m":
             value, i = read_value(s, i + 1, params)
+            if not math.isfinite(value):
+                raise ParseError(start, "Unknown M code used (number out of range)")
             block.m.append(_m_code(value, start))
             block.mpos.append(start)
             continue
@@ -209,6 +215,8 @@ def _parse_slow(norm: str, comments: tuple[str, ...], params: ParameterSource) -
                 raise ParseError(i, f"Unknown word starting with {c}")
             raise ParseError(i, f"Bad character used: {c!r}")
         value, i = read_value(s, i + 1, params)
+        if not math.isfinite(value):
+            raise ParseError(start, f"Number out of range in {c.upper()} word: {value}")
         if c in block.words:
             raise ParseError(start, f"Multiple {c.upper()} words on one line")
         block.words[c] = value
