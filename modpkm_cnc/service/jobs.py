@@ -117,7 +117,7 @@ def worker_main(config: WorkerConfig) -> None:
     """Entry point of a worker process: claim and run jobs until the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     logging.basicConfig(level=logging.INFO, format="%(asctime)s worker %(process)d %(message)s")
-    store, pipeline = JobStore(config.db_path), load_pipeline(config.pipeline)
+    store, pipeline = JobStore(config.db_path, durable=False), load_pipeline(config.pipeline)
     results = Path(config.results_dir)
 
     def alive() -> bool:

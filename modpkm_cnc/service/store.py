@@ -89,10 +89,16 @@ def _job(row: sqlite3.Row) -> Job:
 
 
 class JobStore:
-    """Thread-safe access to the job database at ``path`` (one connection per thread)."""
+    """Thread-safe access to the job database at ``path`` (one connection per thread).
 
-    def __init__(self, path: str | Path) -> None:
+    ``durable``: every commit is fsynced (the API side: a 202 means the job survives even a power cut;
+    about 5 ms per submission here). Workers use ``durable=False``: their commits survive a crash of
+    any process, and one lost to a power cut only makes the job run again.
+    """
+
+    def __init__(self, path: str | Path, *, durable: bool = True) -> None:
         self.path = Path(path)
+        self._sync = "FULL" if durable else "NORMAL"
         self._local = threading.local()
         self._db().executescript(_SCHEMA)
 
@@ -102,7 +108,7 @@ class JobStore:
             db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
             db.row_factory = sqlite3.Row
             db.execute("PRAGMA journal_mode=WAL")
-            db.execute("PRAGMA synchronous=FULL")  # a 202 means the job survives a crash
+            db.execute(f"PRAGMA synchronous={self._sync}")
             self._local.db = db
         return db
 
