@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from modpkm_cnc.errors import ConditioningError, KinematicsError, ReachError, StrokeError
 from modpkm_cnc.kinematics import analysis, load_machine
@@ -386,3 +388,21 @@ def test_wrong_shape_is_rejected():
 
 def test_kinematics_errors_are_modpkm_errors():
     assert issubclass(ReachError, KinematicsError)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Property tests (hypothesis): any pose of the declared box
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(NAMES), frac=st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5))
+def test_property_round_trip_and_jacobian(name, frac):
+    m = MACHINES[name]
+    pose = m.workspace_lo + (m.workspace_hi - m.workspace_lo) * np.array(frac[: len(m.axes)])
+    q = m.inverse(pose)
+    back = m.forward(q)
+    scale = np.where(angle_mask(m), math.pi / 180, 1.0)
+    assert np.abs((back - pose) * scale).max() < 1e-9
+    n = len(m.axes)
+    _, dq, _ = m.inverse_derivatives(np.tile(pose, (n, 1)), np.eye(n), np.zeros((n, n)))
+    assert np.abs(m.jacobian(pose)[0] @ dq.T - np.eye(n)).max() < 1e-9
