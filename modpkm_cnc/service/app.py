@@ -154,7 +154,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     return app
 
 
-def _state(request: Request) -> _State:
+async def _state(request: Request) -> _State:  # async: no thread-pool hop for a lookup
     return request.app.state.s
 
 
@@ -162,7 +162,7 @@ St = Annotated[_State, Depends(_state)]
 _key_header = APIKeyHeader(name="X-API-Key", auto_error=False, description="set by MODPKM_API_KEY")
 
 
-def require_key(s: St, key: Annotated[str | None, Security(_key_header)]) -> None:
+async def require_key(s: St, key: Annotated[str | None, Security(_key_header)]) -> None:
     """Mutating requests carry the configured API key (compared in constant time)."""
     expected = s.settings.api_key
     if expected and not (key and secrets.compare_digest(key.encode(), expected.encode())):
