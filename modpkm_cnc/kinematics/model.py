@@ -248,10 +248,11 @@ def normalised_rows(geom: Geometry, a_mat: np.ndarray) -> np.ndarray:
 # Forward kinematics
 
 
-def _mode_ok(geom: Geometry, legs: np.ndarray, b: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Working mode of each candidate: sigma_k·e_k·(a_k - b_k) >= 0 (to rounding), all legs -> (N, ...)."""
+def _mode_ok(geom: Geometry, legs: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """Working mode of candidates with link vectors b_k - a_k (..., K, 3): sigma_k·e_k·(a_k - b_k) >= 0
+    (to rounding) for all legs -> (...)."""
     e, sig, length = geom.direction[legs], geom.sigma[legs], geom.length[legs]
-    return (sig * dot(a - b, e) >= -1e-9 * length).all(axis=-1)
+    return (sig * dot(links, e) <= 1e-9 * length).all(axis=-1)
 
 
 def _pick(ok: np.ndarray, score: np.ndarray) -> np.ndarray:
@@ -274,14 +275,14 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
     else:
         cand, disc = orthoglide.candidates(centers, geom.length[trans])
     _unassemblable(geom, disc, trans, "translation")
-    b = cand[:, :, None, :] + geom.attachment[trans]
-    ok = _mode_ok(geom, trans, b, sliders[:, None, trans])
+    links = cand[:, :, None, :] - centers[:, None]  # b - a = (P + d) - a for both roots, (N, 2, K, 3)
+    ok = _mode_ok(geom, trans, links)
     if seed_piv is not None:
         score = np.linalg.norm(cand - seed_piv.base.value[:, None], axis=-1)
     else:
         dims = 2 if geom.translation == "biglide" else 3
         home_det = det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
-        dets = det((b - sliders[:, None, trans])[..., :dims])
+        dets = det(links[..., :dims])
         score = (np.sign(dets) != np.sign(home_det)).astype(float)
     base = np.take_along_axis(cand, _pick(ok, score)[:, None, None], axis=1)[:, 0]
 
@@ -297,7 +298,7 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
         v = base[:, None, :] - sliders[:, puu]
         beta, gamma = two_leg_newton(v, geom.attachment[puu], geom.length[puu], start).T
         rc = rotated(beta, gamma, geom.attachment[puu])[0]
-        bad = ~_mode_ok(geom, puu, base[:, None, :] + rc, sliders[:, puu])
+        bad = ~_mode_ok(geom, puu, base[:, None, :] + rc - sliders[:, puu])
         if bad.any():
             index = int(np.flatnonzero(bad)[0])
             raise KinematicsError(
@@ -339,14 +340,13 @@ def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.nda
     cand, margin = one_leg_candidates(v, c, float(geom.length[k]))
     _unassemblable(geom, margin, puu, "rotation")
     r = ry_apply(c, np.cos(cand), np.sin(cand))  # R_y(beta)·c for both roots, (N, 2, 3)
-    b = base[:, None, :] + r
-    a = sliders[:, None, k]
-    ok = _mode_ok(geom, puu, b[:, :, None, :], a[:, :, None, :])
+    links = v[:, None, :] + r  # b - a for both roots
+    ok = _mode_ok(geom, puu, links[:, :, None, :])
     if seed_piv is not None:
         score = np.abs((cand - seed_piv.beta.value[:, None] + np.pi) % (2 * np.pi) - np.pi)
     else:
         home_r = home_piv.r.value[0, k]
         home_arm = np.cross(_Y, home_r) @ _home_leg_vectors(geom, home_piv)[k]
-        arms = dot(np.cross(_Y, r), b - a)
+        arms = dot(np.cross(_Y, r), links)
         score = (np.sign(arms) != np.sign(home_arm)).astype(float)
     return np.take_along_axis(cand, _pick(ok, score)[:, None], axis=1)[:, 0]
