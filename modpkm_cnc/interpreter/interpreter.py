@@ -142,9 +142,14 @@ def read_tool_table(path: str | os.PathLike) -> dict[int, tuple[float, float, fl
 
 
 class _Source:
-    """A program or subroutine file read line by line, with seekable positions."""
+    """A program or subroutine file read line by line, with seekable positions.
 
-    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs")
+    The file is read in chunks and decoded as Latin-1, so that character offsets are byte offsets
+    (positions to seek back to for loops and calls); G-code itself is ASCII.
+    """
+
+    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs", "start", "_lines", "_i", "_tail")
+    CHUNK = 1 << 16
 
     def __init__(self, name: str, path: Path | None, data: bytes | None = None) -> None:
         self.name, self.path = name, path
@@ -155,17 +160,38 @@ class _Source:
                 raise GCodeError(name, 0, 0, f"cannot open program: {exc.strerror}") from None
         else:
             self._f = io.BytesIO(data)
-        self.offset = 0
+        self.offset = 0          # after the last line read
+        self.start = 0           # where the last line read starts
         self.lineno = 0
         self.subs: dict[str, tuple[int, int]] | None = None  # sub name -> position after "sub" line
+        self._lines: list[str] = []
+        self._i = 0
+        self._tail = ""
 
     def readline(self) -> str | None:
-        raw = self._f.readline()
-        if not raw:
+        """The next line without its newline, or None at the end of the file."""
+        if self._i >= len(self._lines) and not self._fill():
             return None
-        self.offset += len(raw)
+        line = self._lines[self._i]
+        self._i += 1
+        self.start = self.offset
+        self.offset += len(line) + 1
         self.lineno += 1
-        return raw.decode("utf-8", "replace")
+        return line
+
+    def _fill(self) -> bool:
+        data = self._f.read(self.CHUNK)
+        if not data:
+            if not self._tail:
+                return False
+            self._lines, self._i, self._tail = [self._tail], 0, ""
+            return True
+        lines = (self._tail + data.decode("latin-1")).split("\n")
+        self._tail = lines.pop()
+        if not lines:
+            return self._fill()
+        self._lines, self._i = lines, 0
+        return True
 
     def tell(self) -> tuple[int, int]:
         return self.offset, self.lineno
@@ -173,6 +199,7 @@ class _Source:
     def seek(self, pos: tuple[int, int]) -> None:
         self._f.seek(pos[0])
         self.offset, self.lineno = pos
+        self._lines, self._i, self._tail = [], 0, ""
 
     def index_subs(self) -> dict[str, tuple[int, int]]:
         """Positions of every ``oNAME sub`` line of the file (scanned once)."""
@@ -860,7 +887,7 @@ class Interpreter:
                 else:
                     blocks.pop()
                 return
-            here = (self.src.offset - len(self.raw.encode("utf-8")), self.src.lineno - 1)
+            here = (self.src.start, self.src.lineno - 1)
             if not (blocks and blocks[-1][:2] == ["while", name]):
                 blocks.append(["while", name, here, None])
             if not self._cond(block):
