@@ -5,8 +5,9 @@
 For every catalog machine: inverse (``Machine.inverse``, strokes checked) and forward (``Machine.forward``,
 home branch, Newton from home for the two-rotation module) on ``--n`` random poses of the declared
 workspace, median of ``--repeats`` runs; the per-pose reference below (plain ``math``, one pose at a time,
-same formulas) runs on ``--n-plain`` poses and is scaled. Prints a markdown table; the two implementations
-are also checked against each other.
+same formulas) runs on ``--n-plain`` poses and is scaled. Times are CPU time of this process
+(``time.process_time``: the 2-core machine is shared, wall time would mostly measure the neighbours).
+Prints a markdown table; the two implementations are also checked against each other.
 """
 
 from __future__ import annotations
@@ -185,9 +186,9 @@ class Plain:
 def _median_time(fn, repeats):
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return statistics.median(times)
 
 
@@ -220,7 +221,7 @@ def main() -> int:
                     f"{fk_p:,.0f} | {fk / fk_p:,.0f}x |")
         print(rows[-1], file=sys.stderr, flush=True)
     print(f"IK and FK throughput, poses/s (vectorised on {args.n:,} poses, per-pose Python on "
-          f"{args.n_plain:,}; median of {args.repeats})\n")
+          f"{args.n_plain:,}; median of {args.repeats}; CPU time)\n")
     print("| machine | axes | IK vectorised | IK per-pose | ratio | FK vectorised | FK per-pose | ratio |")
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
