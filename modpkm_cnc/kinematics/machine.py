@@ -443,8 +443,10 @@ class _Reader:
                                 f"{home_q[j]:.3f} mm, got {stroke_arr[j].tolist()}")
         machine = dataclasses.replace(machine, home_joints=home_q)
         self.check_workspace(machine)
+        g = machine.geometry
         for value in (machine.stroke, machine.vmax, machine.amax, machine.workspace_lo, machine.workspace_hi,
-                      machine.home, machine.home_joints):
+                      machine.home, machine.home_joints, g.home, g.leg_joint, g.leg_puu, g.origin,
+                      g.direction, g.attachment, g.length, g.sigma, g.serial_direction):
             value.setflags(write=False)
         return machine
 
