@@ -109,7 +109,7 @@ def test_feed_cap_and_override_are_honoured(override):
     plan = plan_run(straight((0, -100), (0, 100), feed=feed), m, ORIGIN2, PlanOptions(feed_override=override))
     cap = feed * override
     assert plan.sd.max() <= cap * (1 + 1e-9)
-    assert plan.sd.max() >= cap * (1 - 2e-4)  # cruises at the cap (less the 1e-4 feed margin)
+    assert plan.sd.max() >= cap * (1 - 3e-4)  # cruises at the cap (less the 2e-4 feed margin)
     assert plan.duration == pytest.approx(bang_bang(200.0, cap, m.amax[1] * 0.98), rel=2e-3)
     report = verify_run(plan)
     assert report.max_feed_ratio <= 1 + 1e-9

@@ -102,26 +102,34 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-def stage_ratios(
-    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, feed_cap, points: int = 3,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at ``points`` interior points.
-
-    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. ``feed_cap(s)`` gives
-    the cap on ṡ (mm/s, inf on rapids).
-    """
-    n = s.size - 1
+def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int):
+    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each)."""
     f = np.arange(1, points + 1) / (points + 1)
     ds = np.diff(s)
     sp = (s[:-1, None] + ds[:, None] * f).ravel()
     x = np.maximum((sd[:-1, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
+    return sp, x
+
+
+def stage_ratios(
+    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
+    amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
+
+    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. ``feed_cap(s)`` gives
+    the cap on ṡ (mm/s, inf on rapids); it is cheap and can vary fast inside a blend, so it is
+    looked at on more points than the kinematics.
+    """
+    n = s.size - 1
+    sp, x = _interior(s, sd, sdd, points)
     u = np.repeat(sdd, points)
     _, dq, ddq = space.derivatives(sp)
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
     acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
     joint = np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
-    feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, points).max(axis=1)
+    sp, x = _interior(s, sd, sdd, feed_points)
+    feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, feed_points).max(axis=1)
     return joint, feed
 
 

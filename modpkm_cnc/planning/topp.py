@@ -26,7 +26,7 @@ class PlanOptions:
     """Planner settings (mm, s, rad; ``margin`` and ``feed_override`` are fractions)."""
 
     margin: float = 0.02          # actuator limits are planned at (1 - margin) x the machine values
-    feed_margin: float = 1e-4     # the feed cap is planned at (1 - feed_margin) x the programmed value
+    feed_margin: float = 2e-4     # the feed cap is planned at (1 - feed_margin) x the programmed value
     feed_override: float = 1.0    # multiplies the programmed feed cap (not rapids)
     ds_max: float = 2.0           # longest stage, mm of path
     dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
@@ -125,10 +125,13 @@ class _ExactTOPPRA(TOPPRA):
         while i < self._N:
             res = self._forward_step(i, xs[i], K[i + 1])
             if np.isnan(res[0]):
-                if tries >= 10:
+                # The stage LP is infeasible by rounding at the edge of the controllable set: lower x_i
+                # a little (toppra lowers it by 0.1 % at once, which on a short stage means a large
+                # spurious deceleration on the stage before), by 1e-9 relative first, then 10x more.
+                if tries >= 7:
                     xs[i + 1:] = np.nan
                     break
-                xs[i] = max(xs[i] - 1e-8, 0.999 * xs[i])
+                xs[i] *= 1 - 10.0 ** (tries - 9)
                 tries += 1
                 continue
             tries = 0

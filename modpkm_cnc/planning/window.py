@@ -142,54 +142,85 @@ def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = Non
     return plan_grid(space, run_gridpoints(space, opts), opts, file)
 
 
-def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str = "") -> RunPlan:
-    """Windowed TOPP-RA on the given gridpoints (mm, strictly increasing, from 0 to the run length)."""
-    machine = space.machine
-    vtrue = np.asarray(machine.vmax, dtype=float)
-    atrue = np.asarray(machine.amax, dtype=float)
-    vplan, aplan = vtrue * (1 - opts.margin), atrue * (1 - opts.margin)
-    # The planner's own check keeps half of each margin for what it cannot see between its points.
-    target = 1 - opts.margin / 2
-    feed_target = 1 - opts.feed_margin / 2
-    fplan = 1 - opts.feed_margin
+class _StartUncontrollable(Exception):
+    """The committed start speed is outside the controllable set of the (refined) window."""
 
-    def feed_cap(s: np.ndarray) -> np.ndarray:
-        return feed_caps(space.run, s, opts.feed_override)
-    parts_s, parts_sd, parts_sdd = [], [], []
-    carry: _Window | None = None
-    g, sd0, solves, solved = 0, 0.0, 0, 0
-    while True:
+
+@dataclass
+class _Commit:
+    """A committed stretch: gridpoints 0..c of its window (``w`` dropped once old), start speed ``sd0``,
+    ṡ (c+1,) and s̈ (c,)."""
+
+    w: _Window | None
+    sd0: float
+    s: np.ndarray
+    sd: np.ndarray
+    sdd: np.ndarray
+
+
+class _Planner:
+    """State of one windowed plan (see the module docstring)."""
+
+    KEEP = 8  # commits whose window arrays are kept for backtracking
+
+    def __init__(self, space: JointSpace, opts: PlanOptions, file: str) -> None:
+        self.space, self.opts, self.file = space, opts, file
+        machine = space.machine
+        self.vtrue = np.asarray(machine.vmax, dtype=float)
+        self.atrue = np.asarray(machine.amax, dtype=float)
+        self.vplan, self.aplan = self.vtrue * (1 - opts.margin), self.atrue * (1 - opts.margin)
+        # The planner's own check keeps half of each margin for what it cannot see between its points.
+        self.target = 1 - opts.margin / 2
+        self.feed_target = 1 - opts.feed_margin / 2
+        self.solves = self.solved = 0
+
+    def feed_cap(self, s: np.ndarray) -> np.ndarray:
+        return feed_caps(self.space.run, s, self.opts.feed_override)
+
+    def next_window(self, grid: np.ndarray, g: int, carry: _Window | None) -> tuple[_Window, int, int]:
+        """The window from ``carry`` and grid[g:stop], its ``stop`` and commit index c.
+
+        Grows the window until the look-ahead past the commit point covers the braking distance.
+        """
+        opts = self.opts
         held = 0 if carry is None else carry.s.size
         extra = max(opts.window_stages + max(opts.window_stages // 8, 16) - held, 16)
         while True:
             stop = min(grid.size, g + extra)
-            w = _Window.join(carry, _window_arrays(space, grid[g:stop], opts.feed_override))
-            last = stop == grid.size
-            reach = w.s[-1] - opts.lookahead_factor * _braking_distance(w, vplan, aplan)
-            c = w.s.size - 1 if last else int(np.searchsorted(w.s, reach, side="right")) - 1
-            if last or c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
-                break
+            w = _Window.join(carry, _window_arrays(self.space, grid[g:stop], opts.feed_override))
+            if stop == grid.size:
+                return w, stop, w.s.size - 1
+            reach = w.s[-1] - opts.lookahead_factor * _braking_distance(w, self.vplan, self.aplan)
+            c = int(np.searchsorted(w.s, reach, side="right")) - 1
+            if c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
+                return w, stop, max(min(c, opts.window_stages), 1)
             extra *= 2
-        c = max(min(c, opts.window_stages), 1)
-        s_commit = w.s[c]
+
+    def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
+        """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
+        opts, space = self.opts, self.space
         for attempt in range(opts.max_refinements + 1):
+            tight = w.tight[:, None]
+            xcap = speed_caps(w.dq, self.vplan * tight, w.feed * (1 - opts.feed_margin) * w.tight)
             try:
-                tight = w.tight[:, None]
-                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, vplan * tight, aplan * tight,
-                                       speed_caps(w.dq, vplan * tight, w.feed * fplan * w.tight), sd0)
+                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, self.vplan * tight, self.aplan * tight,
+                                       xcap, sd0)
             except ToppFailure as exc:
-                raise fail(space.run, file, w.s[0], f"TOPP-RA failed on this stretch: {exc.code}") from exc
-            solves, solved = solves + 1, solved + w.s.size
+                if exc.code.startswith("start speed"):
+                    raise _StartUncontrollable from exc
+                raise fail(space.run, self.file, w.s[0],
+                           f"TOPP-RA failed on this stretch: {exc.code}") from exc
+            self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], vtrue, atrue, feed_cap,
-                                       opts.check_points_per_stage)
-            ratios = np.maximum(joint / target, feed / feed_target)
+            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vtrue, self.atrue,
+                                       self.feed_cap, opts.check_points_per_stage)
+            ratios = np.maximum(joint / self.target, feed / self.feed_target)
             bad = np.flatnonzero(ratios > 1 + 1e-9)
             if bad.size == 0:
-                break
+                return w, sd, sdd
             if attempt == opts.max_refinements:
                 k = bad[np.argmax(ratios[bad])]
-                raise fail(space.run, file, w.s[k], f"limits exceeded between gridpoints by "
+                raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
                            f"{(ratios[k] - 1) * 100:.3g} % (of the check bound) after {attempt} refinements")
             if attempt < opts.max_refinements // 2:
                 w = _insert_midpoints(space, w, bad, opts.feed_override)
@@ -198,18 +229,53 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
                 factor = np.clip(1 / ratios[bad], 0.5, 0.99)
                 w.tight[bad] *= factor
                 w.tight[bad + 1] *= factor
-        parts_s.append(w.s[:c])
-        parts_sd.append(sd[:c])
-        parts_sdd.append(sdd[:c])
-        if last and c == w.s.size - 1:
-            break
-        sd0, carry, g = float(sd[c]), w.take(slice(c, None)), stop
-    s = np.concatenate([*parts_s, grid[-1:]])
-    sd = np.concatenate([*parts_sd, [0.0]])
-    sdd = np.concatenate(parts_sdd)
-    try:
-        t = stage_times(s, sd)
-    except ToppFailure as exc:
-        raise PlanningError(str(exc), file=file) from exc
-    return RunPlan(space=space, s=s, sd=sd, sdd=sdd, t=t, vmax=vplan, amax=aplan, margin=opts.margin,
-                   feed_override=opts.feed_override, file=file, solves=solves, solved_gridpoints=solved)
+        raise AssertionError("unreachable")
+
+    def plan(self, grid: np.ndarray) -> RunPlan:
+        commits: list[_Commit] = []
+        carry: _Window | None = None
+        g, sd0 = 0, 0.0
+        while True:
+            w, stop, c = self.next_window(grid, g, carry)
+            s_commit = w.s[c]
+            while True:
+                try:
+                    w, sd, sdd = self.solve(w, sd0, s_commit)
+                    break
+                except _StartUncontrollable:
+                    # Refining the window's first stages shrank its controllable set below the committed
+                    # speed: re-open the previous commit and solve both together from its start.
+                    if not commits or commits[-1].w is None:
+                        raise fail(self.space.run, self.file, w.s[0], "TOPP-RA: the committed speed is "
+                                   "not controllable after refinement") from None
+                    prev = commits.pop()
+                    w, sd0 = _Window.join(prev.w.take(slice(0, -1)), w), prev.sd0
+            c = int(np.searchsorted(w.s, s_commit))
+            commits.append(_Commit(w.take(slice(0, c + 1)), sd0, w.s[:c + 1], sd[:c + 1], sdd[:c]))
+            if len(commits) > self.KEEP:
+                commits[-self.KEEP - 1].w = None
+            if stop == grid.size and c == w.s.size - 1:
+                break
+            sd0, carry, g = float(sd[c]), w.take(slice(c, None)), stop
+        s = np.concatenate([*(k.s[:-1] for k in commits), grid[-1:]])
+        sd = np.concatenate([*(k.sd[:-1] for k in commits), [0.0]])
+        sdd = np.concatenate([k.sdd for k in commits])
+        try:
+            t = stage_times(s, sd)
+        except ToppFailure as exc:
+            raise PlanningError(str(exc), file=self.file) from exc
+        opts = self.opts
+        return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vplan, amax=self.aplan,
+                       margin=opts.margin, feed_override=opts.feed_override, file=self.file,
+                       solves=self.solves, solved_gridpoints=self.solved)
+
+
+def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str = "") -> RunPlan:
+    """Windowed TOPP-RA on the given gridpoints (mm, strictly increasing, from 0 to the run length)."""
+    if grid.size < 2:
+        z = np.zeros(1)
+        return RunPlan(space=space, s=grid[:1].copy(), sd=z, sdd=np.zeros(0), t=z.copy(),
+                       vmax=np.asarray(space.machine.vmax) * (1 - opts.margin),
+                       amax=np.asarray(space.machine.amax) * (1 - opts.margin), margin=opts.margin,
+                       feed_override=opts.feed_override, file=file)
+    return _Planner(space, opts, file).plan(grid)
