@@ -208,6 +208,17 @@ def test_a_job_that_ignores_its_cancel_is_killed(tmp_path):
         assert wait(c, submit(c).headers["location"], timeout=20)["state"] == "succeeded"
 
 
+def test_a_check_that_overruns_is_refused_and_the_checker_replaced(tmp_path):
+    with _client(tmp_path, workers=0, check_timeout=0.5) as c:
+        began = time.monotonic()
+        r = submit(c, program="(standin checkslow=30)\nG0 X1\n")
+        assert r.status_code == 422 and r.json()["detail"]["type"] == "CheckTimeout"
+        assert time.monotonic() - began < 5
+        assert submit(c).status_code == 202  # a fresh checker process answers the next one
+        r = submit(c, program="G0 X1\nG1 X2 $\n")
+        assert r.status_code == 422 and r.json()["detail"]["line"] == 2
+
+
 def test_listing_is_paged(client):
     page = client.get("/jobs", params={"limit": 2}).json()
     assert len(page["items"]) == 2 and page["total"] >= 2

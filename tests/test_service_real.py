@@ -80,6 +80,15 @@ def test_gcode_is_checked_before_queueing(client):
     assert client.get("/jobs").json()["total"] == before  # nothing was queued
 
 
+def test_a_hostile_loop_is_refused_within_the_check_time(tmp_path):
+    with TestClient(create_app(Settings(data_dir=tmp_path, workers=0, check_timeout=2.0))) as c:
+        began = time.monotonic()
+        loop = "G0 X0 Y0\nO100 while [1]\nG1 X1 F100\nG1 X0\nO100 endwhile\nM2\n"
+        r = c.post("/jobs", json={"machine": "biglide2", "program": loop})
+        assert r.status_code == 422 and r.json()["detail"]["type"] == "CheckTimeout"
+        assert time.monotonic() - began < 10
+
+
 def test_kinematics_round_trip_on_a_real_machine(client):
     rng = np.random.default_rng(3)
     info = client.get("/machines/orthoglide").json()

@@ -13,7 +13,6 @@ import json
 import logging
 import re
 import secrets
-import threading
 import time
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
@@ -34,6 +33,7 @@ from starlette.datastructures import UploadFile
 
 from modpkm_cnc import __version__
 from modpkm_cnc.errors import KinematicsError, ModpkmError
+from modpkm_cnc.service.checker import Checker, CheckerUnavailable
 from modpkm_cnc.service.jobs import WorkerConfig, WorkerPool, clean_results, error_info
 from modpkm_cnc.service.models import (
     MAX_BATCH,
@@ -72,7 +72,8 @@ class Settings:
     pipeline: str | None = None  # "module:attribute" of a stand-in pipeline; None = the real one
     max_attempts: int = 3  # runs of a job interrupted by crashes before it fails
     cancel_grace: float = 10.0  # s a running job has to honour a cancel before its worker is killed
-    checks: int = 2  # G-code checks running at once in the API process
+    checks: int = 1  # checker processes (G-code checks before queueing)
+    check_timeout: float = 30.0  # s a check may take before it is killed and the job refused
     poll: float = 0.1  # s between queue polls of an idle worker
 
 
@@ -85,7 +86,7 @@ class _State:
     pipeline: Pipeline
     results: Path
     pool: WorkerPool | None
-    checks: threading.BoundedSemaphore
+    checker: Checker
 
 
 def lock_data_dir(data_dir: Path):
@@ -104,16 +105,6 @@ def lock_data_dir(data_dir: Path):
     return f
 
 
-def _warm_up(pipeline: Pipeline) -> None:
-    """Import the stages and read the catalog now, so that the first requests do not pay for it."""
-    try:
-        names = pipeline.machines()
-        if names:
-            pipeline.check_program("warm-up.ngc", "", names[0])
-    except ModpkmError as exc:
-        log.warning("pipeline warm-up: %s", exc)
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The application; the store, recovery and the workers start with its lifespan."""
     settings = settings or Settings()
@@ -122,10 +113,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
         lock = lock_data_dir(data)
-        pool = None
+        pool = checker = None
         try:
             pipeline = load_pipeline(settings.pipeline)
-            await run_in_threadpool(_warm_up, pipeline)
+            await run_in_threadpool(pipeline.machines)  # read the catalog before the first request
+            checker = Checker(settings.pipeline, settings.checks, settings.check_timeout)
             store = JobStore(data / "jobs.sqlite3")
             n = store.recover(settings.max_attempts, reason="the server stopped during the job")
             if n:
@@ -137,12 +129,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 pool = WorkerPool(store, config, settings.workers, max_attempts=settings.max_attempts,
                                   cancel_grace=settings.cancel_grace)
                 pool.start()
-            app.state.s = _State(settings, store, pipeline, data / "results", pool,
-                                 threading.BoundedSemaphore(settings.checks))
+            app.state.s = _State(settings, store, pipeline, data / "results", pool, checker)
             yield
         finally:
             if pool is not None:
                 pool.stop()
+            if checker is not None:
+                checker.close()
             lock.close()
 
     app = FastAPI(
@@ -234,12 +227,6 @@ async def _read_job(request: Request) -> JobIn:
     raise HTTPException(415, "send the job as application/json, multipart/form-data or a url-encoded form")
 
 
-def _check(s: _State, job: JobIn) -> None:
-    """Interpret the program and check its axes against the machine, a few at a time."""
-    with s.checks:
-        s.pipeline.check_program(job.program_name, job.program, job.machine)
-
-
 def _routes(app: FastAPI) -> None:
     @app.get("/healthz", response_model=HealthOut, tags=["service"])
     def healthz(s: St) -> HealthOut:
@@ -262,9 +249,11 @@ def _routes(app: FastAPI) -> None:
         job = await _read_job(request)
         _catalog(s, job.machine)
         try:
-            await run_in_threadpool(_check, s, job)
-        except ModpkmError as exc:  # GCodeError with its line and column, or a bad machine file
-            raise HTTPException(422, error_info(exc)) from None
+            error = await run_in_threadpool(s.checker.check, job.program_name, job.program, job.machine)
+        except CheckerUnavailable as exc:
+            raise HTTPException(503, str(exc), headers={"Retry-After": "5"}) from None
+        if error is not None:  # GCodeError with its line and column, a check timeout, a bad machine file
+            raise HTTPException(422, error)
         try:
             stored = await run_in_threadpool(
                 s.store.submit, job.machine, job.program_name, job.program, job.options.model_dump(),

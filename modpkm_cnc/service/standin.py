@@ -6,7 +6,8 @@ moves between the programmed points at the servo rate (10 ms per 1 mm, at least 
 writes them with the real MCAP writer. Control comments make test jobs behave on purpose:
 ``(standin seconds=S)`` spends S s of wall time (checking cancellation), ``(standin fail)`` fails with
 a :class:`PlanningError` at that line, ``(standin crash)`` kills the worker process, and
-``(standin stubborn=S)`` sleeps S s without looking at cancellation.
+``(standin stubborn=S)`` sleeps S s without looking at cancellation; ``(standin checkslow=S)`` makes
+the check before queueing take S s.
 
 Start a server on it with ``modpkm-cnc serve --pipeline modpkm_cnc.service.standin:StandInPipeline``.
 """
@@ -76,6 +77,8 @@ class StandInPipeline:
         return moves
 
     def check_program(self, program_name: str, text: str, machine: str) -> None:
+        for _, _, controls in _parse(program_name, text):
+            time.sleep(sum(value for name, value in controls if name == "checkslow"))
         check_axes(program_name, self._moves(program_name, text), self.machine(machine).axes)
 
     def post(self, program_name, machine, output, *, text, options, progress, cancelled):
