@@ -1,8 +1,10 @@
 """The REST job service: FastAPI application over the job store and the worker pool.
 
 Requests only ever name catalog machines and job ids; files are opened only under the data folder, by
-names the service made itself. CPU-bound work (``post``) runs in worker processes; the API process
-does the quick checks (G-code interpretation before queueing, kinematics batches) in its thread pool.
+names the service made itself. CPU-bound work runs in other processes: ``post`` in the worker pool
+(:mod:`~modpkm_cnc.service.jobs`), the G-code check before queueing in the checker
+(:mod:`~modpkm_cnc.service.checker`); the API process keeps the store reads, the streams and the
+(bounded) kinematics batches, in its thread pool.
 """
 
 from __future__ import annotations
@@ -36,7 +38,6 @@ from modpkm_cnc.errors import KinematicsError, ModpkmError
 from modpkm_cnc.service.checker import Checker, CheckerUnavailable
 from modpkm_cnc.service.jobs import WorkerConfig, WorkerPool, clean_results, error_info
 from modpkm_cnc.service.models import (
-    MAX_BATCH,
     FkOut,
     HealthOut,
     IkOut,
@@ -439,4 +440,4 @@ def _document_job_body(app: FastAPI) -> None:
     app.openapi = openapi  # type: ignore[method-assign]
 
 
-__all__ = ["MAX_BATCH", "Settings", "create_app", "require_key"]
+__all__ = ["Settings", "create_app", "lock_data_dir"]
