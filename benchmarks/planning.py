@@ -15,7 +15,7 @@ throughput and memory. One run; prints a Markdown table (medians where there are
 (b) **Gap**: our plan against our own solve on a grid ``--fine`` times finer (stage length and turning),
     (T_ours - T_fine) / T_fine in %.
 (c) **End to end**: ``post`` at 1 kHz to a temporary MCAP (interpret, path, plan, sample, check,
-    write): G-code lines per second and machining seconds per compute second.
+    write): G-code lines and machining seconds per CPU second of the process (median of 3).
 (d) **Memory**: peak RSS of a fresh process posting a program once and the same program four times
     over (one text), to show that memory does not grow with the program.
 
@@ -173,12 +173,16 @@ def attempt(fn, *args) -> float | str:
 
 
 def end_to_end(path: Path, machine: str, origin, repeat: int = 3) -> dict[str, float]:
+    """Median G-code lines and machining seconds per CPU second of this process over ``repeat`` posts
+    (CPU time, not wall time: the benchmark machine is shared)."""
     rates, speeds = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeat):
+            start = time.process_time()
             s = post(path, machine, Path(tmp) / "out.mcap", options=PostOptions(origin=origin))
-            rates.append(s.lines / s.compute_time_s)
-            speeds.append(s.cycle_time_s / s.compute_time_s)
+            cpu = time.process_time() - start
+            rates.append(s.lines / cpu)
+            speeds.append(s.cycle_time_s / cpu)
     return {"lines": s.lines, "lines_per_s": statistics.median(rates), "realtime": statistics.median(speeds),
             "cycle": s.cycle_time_s, "samples": s.samples}
 
@@ -196,9 +200,9 @@ def memory_child(path: str, machine: str, times: int) -> None:
     origin = fit_origin(path, machine)
     text = repeated_text(Path(path), times)
     with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
+        start = time.process_time()
         s = post(path, machine, Path(tmp) / "out.mcap", text=text, options=PostOptions(origin=origin))
-        seconds = time.perf_counter() - start
+        seconds = time.process_time() - start
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     print(json.dumps({"rss_kb": rss, "lines": s.lines, "samples": s.samples, "seconds": seconds}))
 
@@ -282,7 +286,7 @@ def render(rows: list[dict], mem: list, fine: float, fast: float) -> str:
     out = [
         f"| program | machine | lines | T ours s | gap % (x{fine:g} grid) | T Cartesian s | Cartesian / ours "
         f"| T ours s at x{fast:g} feed | T Cartesian s at x{fast:g} | Cartesian / ours at x{fast:g} "
-        "| lines/s | machining s per s |",
+        "| lines per CPU s | machining s per CPU s |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     failures = []
@@ -312,13 +316,13 @@ def render(rows: list[dict], mem: list, fine: float, fast: float) -> str:
         "",
         f"Medians: optimality gap {med(gaps)} % (target < 1 %); Cartesian / ours {med(r5)} on 4-5-axis work "
         f"as programmed, {med(r5f)} at x{fast:g} feed (target >= 1.5); on 3-axis work {med(r3)} and "
-        f"{med(r3f)}; end to end {med(rates)} G-code lines/s (target >= 10 000) and {med(speeds)} machining "
-        "s per compute s at 1 kHz.",
+        f"{med(r3f)}; end to end {med(rates)} G-code lines per CPU second (target >= 10 000) and "
+        f"{med(speeds)} machining s per CPU s at 1 kHz.",
     ]
     if failures:
         out += ["", "Failures:", *failures]
     if mem:
-        out += ["", "| program copies | lines | samples | peak RSS MB | seconds |",
+        out += ["", "| program copies | lines | samples | peak RSS MB | CPU s |",
                 "|---:|---:|---:|---:|---:|"]
         for times, m in mem:
             out.append(f"| {times} | {m['lines']} | {m['samples']} | {m['rss_kb'] / 1024:.0f} "
