@@ -149,6 +149,10 @@ def test_biglide_parallel_singularity_legs_collinear():
     assert abs(cross[0]) < 1e-12 and abs(cross[1]) > 1e-4
     amat, _ = m.matrices(poses)
     assert abs(np.linalg.det(amat[0])) < 1e-9 * 450**2
+    # at P = (0, L) both links lie exactly along y: A is exactly singular, J is an error, not inf/NaN
+    with pytest.raises(ConditioningError, match="pose 1: parallel singularity") as info:
+        m.jacobian(np.array([[0.0, 0.0], [0.0, 450.0]]))
+    assert info.value.index == 1
     cond = m.conditioning(poses[1:])
     assert cond.parallel_margin[0] < 1e-2 and cond.psi[0, 0] > 20 * cond.psi[1, 0]
     assert cond.parallel_margin[1] == pytest.approx(1.0)

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from modpkm_cnc.errors import KinematicsError, MachineFileError
+from modpkm_cnc.errors import ConditioningError, KinematicsError, MachineFileError
 
 from . import analysis, biglide, model, orthoglide
 from .analysis import Conditioning
@@ -115,7 +115,14 @@ class Machine:
     def jacobian(self, poses: Any, at: str = "tip") -> np.ndarray:
         """J (N, naxes, nj): actuator rates (mm/s) -> pose rates (mm/s, deg/s) at the tip or at P."""
         q, piv = model.inverse(self.geometry, _as_2d(poses, len(self.axes), "poses"))
-        jac = model.jacobian_pivot(*model.matrices(self.geometry, piv, q.value))
+        a_mat, b_mat = model.matrices(self.geometry, piv, q.value)
+        try:
+            jac = model.jacobian_pivot(a_mat, b_mat)
+        except np.linalg.LinAlgError:
+            index = int(np.argmin(np.abs(np.linalg.det(model.normalised_rows(self.geometry, a_mat)))))
+            raise ConditioningError(f"pose {index}: parallel singularity (det A = 0), J is not defined",
+                                    index=index, what="parallel margin", value=0.0,
+                                    bound=self.parallel_margin_min) from None
         if at == "tip":
             jac = model.tip_transform(self.geometry, piv) @ jac
         elif at != "pivot":
