@@ -101,17 +101,22 @@ class JointStreamWriter:
             raise ModpkmError(f"{self.path}: cannot write here: {exc.strerror or exc}") from exc
         self._tmp = Path(tmp)
         self._file = os.fdopen(fd, "wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
-        schema = self._writer.register_schema(
-            JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
-        )
-        self._channel = self._writer.register_channel(
-            JOINT_TOPIC, "json", schema,
-            metadata={"joint_names": json.dumps(self.joint_names), "servo_rate_hz": repr(float(servo_rate))},
-        )
-        if job is not None:
-            self._writer.add_metadata(JOB_METADATA, _strings(job))
+        try:
+            self._writer = Writer(self._file)
+            self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
+            schema = self._writer.register_schema(
+                JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
+            )
+            self._channel = self._writer.register_channel(
+                JOINT_TOPIC, "json", schema,
+                metadata={"joint_names": json.dumps(self.joint_names),
+                          "servo_rate_hz": repr(float(servo_rate))},
+            )
+            if job is not None:
+                self._writer.add_metadata(JOB_METADATA, _strings(job))
+        except BaseException:
+            self.abort()
+            raise
 
     def __enter__(self) -> JointStreamWriter:
         return self
