@@ -49,5 +49,7 @@ def _serve(args: argparse.Namespace) -> int:
     settings = Settings(data_dir=args.data_dir, workers=args.workers, max_queue=args.max_queue,
                         max_body=int(args.max_upload_mb * 1024 * 1024),
                         api_key=os.environ.get("MODPKM_API_KEY") or None, pipeline=args.pipeline)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+    # A realtime stream can last as long as the job's motion: do not let it hold up a shutdown.
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info",
+                timeout_graceful_shutdown=5)
     return 0
