@@ -380,7 +380,7 @@ def test_feed_mode_change_event() -> None:
     ("G0 X1 &\n", 1, 7, "Bad character used"),
     ("G0 X1\nG99.5\n", 2, 1, "Unknown G code used: G99.5"),
     ("M123\n", 1, 1, "Unknown M code used: M123"),
-    ("G0 X1 Y2 I3\n", 1, 10, "I word with no G2 or G3 or G87 to use it"),
+    ("G0 X1 Y2 I3\n", 1, 10, "I word with no G2, G3, G5, G5.1, G10, G76, or G87 to use it"),
     ("#1 5\n", 1, 5, "Equal sign missing in parameter setting"),  # "#1 5" is "#15"
     ("G92\n", 1, 1, "All axes missing with G52 or G92"),
     ("G4\n", 1, 1, "Dwell time missing with G4"),

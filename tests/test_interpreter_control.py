@@ -184,7 +184,7 @@ def test_cycle_in_xz_plane_drills_along_y() -> None:
     ("G83 X1 Z-2 R1 F100\n", "Q word missing with G83"),
     ("G82 X1 Z-2 R1 F100\n", "Dwell time P word missing with G82"),
     ("G81 X1 Z-2 R1\n", "Cannot feed with zero feed rate"),
-    ("G81 X1 Z-2 R1 A3 F100\n", "Cannot put an A in canned cycle"),
+    ("G81 X1 Z-2 R1 A3 F100\n", "Cannot put an a in canned cycle"),
     ("G81 X1 Z-2 R1 L0 F100\n", "Cannot do zero repeats of canned cycle"),
     ("G86 X1 Z-2 R1 P1 F100\n", "Spindle not turning in G86"),
 ])

@@ -45,9 +45,6 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
         raise it.error("Cannot feed with zero feed rate")
     if it.inverse:
         raise it.error("Cannot use inverse time feed with canned cycles")
-    for rot, text in (("a", "an A"), ("b", "a B"), ("c", "a C")):
-        if rot in words:
-            raise it.word_error(block, rot, f"Cannot put {text} in canned cycle")
     s = it.scale
     same = it.motion == motion
     if "r" not in words:

@@ -79,7 +79,7 @@ _UNSUPPORTED_M = {19: "M19 spindle orientation", 98: "M98 subroutine call",
                   67: "M67 analog output", 68: "M68 analog output", 70: "M70 save modal state",
                   71: "M71 invalidate modal state", 72: "M72 restore modal state",
                   73: "M73 save and autorestore modal state"}
-_CYCLES = frozenset((730, 810, 820, 830, 850, 860, 870, 880, 890))
+_CYCLES = frozenset((730, 810, 820, 830, 850, 860, 870, 880, 890))  # LinuxCNC's is_a_cycle
 _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "a": 3, "b": 4, "c": 5}
 _LINEAR = (True, True, True, False, False, False)
 _PLANES = {170: ("XY", 0, 1, 2, "i", "j", "k"), 180: ("XZ", 2, 0, 1, "k", "i", "j"),
@@ -1006,8 +1006,8 @@ class Interpreter:
                 if code in _UNSUPPORTED_G:
                     raise self.code_error(block, "g", code, f"unsupported: {_UNSUPPORTED_G[code]}")
                 raise self.code_error(block, "g", code, f"Unknown G code used: {label}")
-            if grp in groups and groups[grp] != code:
-                if grp == 1 and 800 in (code, groups[1]):
+            if grp in groups:
+                if grp == 1 and 800 in (code, groups[1]) and code != groups[1]:
                     # LinuxCNC lets another motion code cancel a G80 on the same line
                     groups[1] = code if code != 800 else groups[1]
                     continue
@@ -1142,26 +1142,65 @@ class Interpreter:
 
     def _check_words(self, block: Block, groups: dict[int, int], mode0: int | None,
                      motion: int | None) -> None:
+        """LinuxCNC's check_g_codes and check_other_codes, in their order and with their texts."""
         words = block.words
+        if mode0 == 40:
+            if "p" not in words:
+                raise self.code_error(block, "g", 40, "Dwell time missing with G4")
+            if groups.get(1) in (20, 30):
+                raise self.code_error(block, "g", 40, "G4 not allowed with G2 or G3 because they both use P")
+        elif mode0 == 100:
+            ell, p = words.get("l", -1.0), words.get("p", -1.0)
+            if ell not in (1.0, 2.0, 10.0, 11.0, 20.0):
+                raise self.code_error(block, "g", 100, "Line with G10 does not have L1, L10, L11, L2, or L20")
+            p_int = int(p + 0.5) if p >= 0 else int(p - 0.5)
+            if p + 0.0001 - p_int > 0.0002:
+                raise self.word_error(block, "p", "P value not an integer with G10")
+            if ell in (2.0, 20.0) and not 0 <= p_int <= 9:
+                raise self.word_error(block, "p", f"P value out of range (0-9) with G10 L{ell:g}")
+            if ell in (1.0, 10.0, 11.0) and p_int < 1:
+                raise self.word_error(block, "p", f"P value out of range with G10 L{ell:g}")
+        elif mode0 == 530:
+            if motion not in (0, 10):
+                raise self.code_error(block, "g", 530, "Must use G0 or G1 with G53")
+            if groups.get(3) == 910 or (groups.get(3) != 900 and not self.absolute):
+                raise self.code_error(block, "g", 530, "Cannot use G53 incremental")
         if not words:
             return
-        for letter in "ijk":
-            if letter in words and motion not in (20, 30, 870) and groups.get(8) != 431:
-                raise self.word_error(block, letter,
-                                      f"{letter.upper()} word with no G2 or G3 or G87 to use it")
-        if "r" in words and motion not in (20, 30) and motion not in _CYCLES and mode0 != 100:
-            raise self.word_error(block, "r", "R word with no G code that uses it")
-        if "l" in words and motion not in _CYCLES and mode0 != 100:
-            raise self.word_error(block, "l", "L word with no canned cycle or G10 to use it")
-        if "q" in words and motion not in (730, 830) and groups.get(13) != 640 and not (
-                6 in groups or 61 in block.m):
-            if not (mode0 == 100 or 61 in block.m):
-                raise self.word_error(block, "q", "Q word with no G code that uses it")
-        if "p" in words and not (mode0 in (40, 100) or motion in (20, 30, 820, 860, 880, 890)
-                                 or groups.get(13) == 640):
-            raise self.word_error(block, "p", "P word with no G code that uses it")
+        cycle = motion in _CYCLES
+        for letter, text in (("a", "an a"), ("b", "a b"), ("c", "a c")):
+            if letter in words and cycle:
+                raise self.word_error(block, letter, f"Cannot put {text} in canned cycle")
         if "h" in words and groups.get(8) not in (430, 432):
-            raise self.word_error(block, "h", "H word with no G43 to use it")
+            raise self.word_error(block, "h", "H word with no G43 or G76 to use it")
+        arcish = motion in (20, 30, 870)
+        if "i" in words and not (arcish or mode0 == 100):
+            raise self.word_error(block, "i", "I word with no G2, G3, G5, G5.1, G10, G76, or G87 to use it")
+        if "j" in words and not (arcish or mode0 == 100):
+            raise self.word_error(block, "j", "J word with no G2, G3, G5, G5.1, G10, G76 or G87 to use it")
+        if "k" in words and not arcish:
+            raise self.word_error(block, "k", "K word with no G2, G3, G33, G33.1, G76, or G87 to use it")
+        if "l" in words and not (cycle or mode0 == 100):
+            raise self.word_error(block, "l", "L word with no G10, cutter compensation, canned cycle, "
+                                              "digital/analog input, or NURBS code")
+        if "p" in words:
+            if not (mode0 in (40, 100) or groups.get(13) == 640 or motion in (20, 30, 820, 860, 880, 890)
+                    or 9 in (_M_GROUP.get(m) for m in block.m)):
+                raise self.word_error(block, "p", "P word with no G2 G3 G4 G10 G64 G5 G5.2 G76 G82 G86 "
+                                                  "G88 G89 or M50 M51 M52 M53 M62 M63 M64 M65 M66 or user M "
+                                                  "code to use it")
+            p = words["p"]
+            if motion in (20, 30):
+                if abs(round(p) - p) > 0.001:
+                    raise self.word_error(block, "p", "P value not an integer with M19 G2 or G3")
+                if round(p) < 1:
+                    raise self.word_error(block, "p", "P value should be 1 or greater with G2 or G3")
+        if "q" in words and not (motion in (730, 830) or mode0 == 100 or 61 in block.m
+                                 or groups.get(13) == 640):
+            raise self.word_error(block, "q", "Q word with no G5, G10, G64, G73, G76, G83, M19, M66, M67, "
+                                              "M68 or user M code that uses it")
+        if "r" in words and not (motion in (20, 30) or cycle or mode0 == 100):
+            raise self.word_error(block, "r", "R word with no G code that uses it")
 
     # -- M codes ------------------------------------------------------------------------------------
     def _m_codes(self, block: Block, mgroups: dict[int, int]) -> None:
@@ -1298,6 +1337,11 @@ class Interpreter:
         if ell in (2, 20):
             if not 0 <= p <= 9:
                 raise self.word_error(block, "p", f"P value out of range with G10 L{ell:g} (expected 0..9)")
+            for letter in "ij":
+                if letter in words:
+                    raise self.word_error(block, letter, "I J words not allowed with G10 L2")
+            if ell == 20 and "r" in words:
+                raise self.word_error(block, "r", "R not allowed in G10 L20")
             index = p or self.coord_index
             org = self.coord[index]
             if "r" in words:
