@@ -18,6 +18,7 @@ relative to ../shared/gcode-corpus). Prints a markdown table.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import shutil
 import statistics
@@ -72,8 +73,10 @@ def count_ours(path: Path) -> int:
 
 def run_rs274(path: Path, workdir: Path) -> None:
     # rs274 standalone refuses a program without M2/%: that is the program's business, not timed here.
+    # A private HOME: rs274 keeps its tool table in $HOME/.tool.mmap, shared with concurrent runs.
     subprocess.run(["rs274", "-g", str(path), str(workdir / "trace.txt")], stdin=subprocess.DEVNULL,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=workdir, check=False)
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=workdir, check=False,
+                   env={**os.environ, "HOME": str(workdir)})
 
 
 def tokenise_pygcode(lines: list[str]) -> int:

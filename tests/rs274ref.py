@@ -211,18 +211,27 @@ def run_rs274(program: Path, tools: dict[int, Tool] | None = None, parameters: s
         return run
 
 
+def _private_home(work: Path) -> dict[str, str]:
+    # rs274 2.9 keeps its tool table in a shared mmap file, $HOME/.tool.mmap: concurrent runs under
+    # one HOME corrupt each other (SIGBUS, "tool not found"), so each run gets its own HOME.
+    return {**os.environ, "HOME": str(work)}
+
+
 def _run_once(program: Path, work: Path, timeout: float, cwd_program: Path | None = None) -> RefRun:
     out = work / "trace.txt"
+    out.unlink(missing_ok=True)
     start = time.perf_counter()
     proc = subprocess.run(
         [RS274, "-t", str(work / "tool.tbl"), "-v", str(work / "params.var"), "-g", str(program), str(out)],
         stdin=subprocess.DEVNULL, capture_output=True, text=True, errors="replace", timeout=timeout,
-        cwd=(cwd_program or program).parent,
+        cwd=(cwd_program or program).parent, env=_private_home(work),
     )
     seconds = time.perf_counter() - start
     trace = out.read_text(errors="replace") if out.exists() else ""
     if proc.returncode == 0:
         return RefRun(True, trace, seconds=seconds)
+    if proc.returncode < 0:
+        return RefRun(False, trace, error=f"rs274 crashed (signal {-proc.returncode})", seconds=seconds)
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and ln.strip() != "executing"]
     return RefRun(False, trace, error=lines[0].strip() if lines else f"rs274 exit {proc.returncode}",
                   seconds=seconds)
@@ -257,6 +266,7 @@ class Rec:
     tol: float = 0.0
     feed_tol: float = 0.0
     feed_floor: float = 0.0
+    partial: bool = False  # rs274's SET_SPINDLE_SPEED: may be the first half of a block's S + M3/M4
 
 
 _CMD = re.compile(r"^\s*(?:\d+\s+)?N\S*\s+([A-Z_0-9]+)\((.*)\)\s*$")
@@ -381,7 +391,8 @@ def parse_trace(trace: str) -> list[Rec]:
             else:
                 canon.spindle_dir = _SPINDLE_DIR.get(cmd, 0)
             signed_rpm = canon.spindle_dir * canon.spindle_speed
-            recs.append(Rec("spindle", line, value=signed_rpm, tol=PRINT_HALF_ULP))
+            recs.append(Rec("spindle", line, value=signed_rpm, tol=PRINT_HALF_ULP,
+                            partial=cmd == "SET_SPINDLE_SPEED"))
         elif cmd in ("MIST_ON", "FLOOD_ON", "MIST_OFF", "FLOOD_OFF"):
             value = {"MIST_ON": 7, "FLOOD_ON": 8, "MIST_OFF": -7, "FLOOD_OFF": -8}[cmd]
             recs.append(Rec("coolant_raw", line, value=float(value)))
@@ -406,14 +417,14 @@ def _arc(canon: _Canon, line: int, v: list[float], start: Vec6) -> Rec:
     return replace(rec, feed=_ref_feed(canon, start, end, rec))
 
 
-def _is_linear(start: Sequence[float], end: Sequence[float], arc: Rec | None = None) -> bool:
-    return arc is not None or any(abs(end[i] - start[i]) > 1e-10 for i in range(3))
-
-
 def _ref_feed(canon: _Canon, start: Vec6, end: Vec6, arc: Rec | None = None) -> float:
     # emccanon converts the feed with the units in force at SET_FEED_RATE, and uses it as deg/min
-    # (no conversion) when only rotary axes move.
-    linear = _is_linear(start, end, arc) or not any(abs(end[i] - start[i]) > 1e-10 for i in range(3, 6))
+    # (no conversion) when only rotary axes move. "Moves" is judged at print resolution: after a
+    # G20/G21 switch an axis the block does not name prints a rounded, slightly different value.
+    def moved(axes: range) -> bool:
+        return any(abs(end[i] - start[i]) > canon.tol for i in axes)
+
+    linear = arc is not None or moved(range(3)) or not moved(range(3, 6))
     return canon.feed_raw * (canon.feed_unit if linear else 1.0)
 
 
@@ -435,6 +446,11 @@ def normalise(recs: Iterable[Rec]) -> list[Rec]:
         if r.kind == "spindle":
             if abs(r.value - spindle) <= 1e-9:
                 continue
+            if out and out[-1].kind == "spindle" and out[-1].partial:  # one block's S, then M3/M4/M5
+                out.pop()
+                if abs(r.value - _last_spindle(out)) <= 1e-9:
+                    spindle = r.value
+                    continue
             spindle = r.value
         elif r.kind in ("coolant_raw", "coolant"):
             before = (mist, flood)
@@ -456,6 +472,10 @@ def normalise(recs: Iterable[Rec]) -> list[Rec]:
                 out.pop()
         out.append(r)
     return out
+
+
+def _last_spindle(recs: Sequence[Rec]) -> float:
+    return next((r.value for r in reversed(recs) if r.kind == "spindle"), 0.0)
 
 
 def from_ours(moves: Iterable[object], add_end: bool = False) -> list[Rec]:
@@ -480,6 +500,8 @@ def from_ours(moves: Iterable[object], add_end: bool = False) -> list[Rec]:
             pos = end  # type: ignore[assignment]
         elif kind in ("dwell", "tool_change", "pause", "end", "spindle", "coolant"):
             recs.append(Rec(kind, m.line, value=float(m.value)))  # type: ignore[attr-defined]
+        if kind not in MOTION and m.end is not None:  # type: ignore[attr-defined]
+            pos = tuple(float(v) for v in m.end)  # type: ignore[attr-defined] # G43 moves the tip
     if add_end:
         recs.append(Rec("end", recs[-1].where if recs else 0))
     return normalise(recs)
@@ -746,7 +768,7 @@ def evaluate(case: Case) -> Outcome:
     reason = source_out_of_scope(text)
     if not ref_run.ok:
         # Not compared; but say whether ours rejects it too when it is within our dialect.
-        ours = "" if reason else f"; ours: {_our_verdict(case)}"
+        ours = "" if reason or "crashed" in ref_run.error else f"; ours: {_our_verdict(case)}"
         return Outcome(case.id, "out_of_scope", detail=f"rs274 rejects it: {ref_run.error}{ours}")
     reason = reason or trace_out_of_scope(ref_run.trace)
     if reason:

@@ -8,11 +8,15 @@ own interp_tests, so that a difference reported below is the interpreter's, not 
 
 from __future__ import annotations
 
+import math
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import rs274ref as R
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 CASES = R.corpus_cases()
 PROGRAMS = [c for c in CASES if not c.bad]
@@ -382,3 +386,111 @@ def test_rejects_what_rs274_rejects(case: R.Case | None, rs274_outcomes: list) -
     outcome = R.evaluate(case)
     rs274_outcomes.append(outcome)
     assert outcome.status == "rejected", f"{outcome.status}: {outcome.detail}"
+
+
+# --------------------------------------------------------------------------------------------------
+# Differential fuzzing: random valid programs, both interpreters must agree
+# --------------------------------------------------------------------------------------------------
+
+_coord = st.integers(-400, 400).map(lambda v: v / 8)  # exact in binary and in 4 decimals
+_pos = st.integers(1, 160).map(lambda v: v / 8)
+
+
+def _axes(draw, letters: str) -> str:
+    chosen = draw(st.lists(st.sampled_from(letters), min_size=1, max_size=len(letters), unique=True))
+    return " ".join(f"{a}{draw(_coord):g}" for a in sorted(chosen))
+
+
+@st.composite
+def _arc(draw) -> str:
+    """An incremental arc (G91) whose end lies on its circle, in a random plane, IJK or R format."""
+    plane, (p, q), (u, v) = draw(st.sampled_from(
+        [("G17", "XY", "IJ"), ("G18", "XZ", "IK"), ("G19", "YZ", "JK")]))
+    ci, cj = draw(_coord), draw(_coord)
+    if math.hypot(ci, cj) < 0.5:
+        ci += 1.0
+    theta = math.radians(draw(st.integers(5, 355)))
+    ex = ci + (-ci) * math.cos(theta) - (-cj) * math.sin(theta)
+    ey = cj + (-ci) * math.sin(theta) + (-cj) * math.cos(theta)
+    code = draw(st.sampled_from(["G2", "G3"]))
+    normal = {"G17": "Z", "G18": "Y", "G19": "X"}[plane]
+    helix = f" {normal}{draw(_coord):g}" if draw(st.booleans()) else ""
+    if draw(st.booleans()):
+        centre = f"{u}{ci:.4f} {v}{cj:.4f}"
+    else:
+        r = math.hypot(ci, cj)
+        centre = f"R{r:.4f}"  # the short way: both pick the same arc for a given sign
+    turns = f" P{draw(st.integers(2, 3))}" if draw(st.integers(0, 9)) == 0 and "R" not in centre else ""
+    return f"{plane} G91 {code} {p}{ex:.4f} {q}{ey:.4f}{helix} {centre}{turns}\nG90"
+
+
+@st.composite
+def _block(draw) -> str:
+    kind = draw(st.sampled_from(["rapid", "feed", "feed", "arc", "arc", "rotary", "offset", "g92", "g52",
+                                 "tool", "units", "inverse", "spindle", "dwell", "incremental"]))
+    if kind == "rapid":
+        return f"G0 {_axes(draw, 'XYZ')}"
+    if kind == "feed":
+        return f"G1 {_axes(draw, 'XYZ')} F{draw(_pos) * 10:g}"
+    if kind == "arc":
+        return draw(_arc())
+    if kind == "rotary":
+        return f"G1 {_axes(draw, 'XYZABC')} F{draw(_pos) * 10:g}"
+    if kind == "offset":
+        n = draw(st.integers(1, 3))
+        return f"G10 L2 P{n} {_axes(draw, 'XYZA')}\nG{53 + n}"
+    if kind == "g92":
+        return draw(st.sampled_from([f"G92 {_axes(draw, 'XYZ')}", "G92.1", "G92.2", "G92.3"]))
+    if kind == "g52":
+        return f"G52 {_axes(draw, 'XYZ')}"
+    if kind == "tool":
+        n = draw(st.integers(1, 9))
+        return draw(st.sampled_from([f"T{n} M6 G43", f"G43 H{n}", "G49", f"G43.1 Z{draw(_coord):g}"]))
+    if kind == "units":
+        return draw(st.sampled_from(["G20", "G21"]))
+    if kind == "inverse":
+        return f"G93 G1 {_axes(draw, 'XYZA')} F{draw(_pos):g}\nG94"
+    if kind == "spindle":
+        return draw(st.sampled_from(["M3 S1000", "M4 S500", "M5", "S2000", "M8", "M9", "M7"]))
+    if kind == "dwell":
+        return f"G4 P{draw(_pos) / 10:g}"
+    return f"G91 G1 {_axes(draw, 'XYZ')} F{draw(_pos) * 10:g}\nG90"
+
+
+# Rotated work offsets are set up front only: rs274 mishandles a rotation change while a G92/G52
+# offset is in force (the current point jumps; see docs/rs274-differential.md).
+_rotations = st.lists(st.tuples(st.integers(1, 3), st.integers(-90, 90)), max_size=3).map(
+    lambda rs: "".join(f"G10 L2 P{n} R{r}\n" for n, r in rs))
+random_program = st.tuples(_rotations, st.lists(_block(), min_size=1, max_size=25)).map(
+    lambda p: "G21 G90 G17 G94 F100\n" + p[0] + "\n".join(p[1]) + "\nM2\n")
+
+FUZZ = settings(max_examples=60, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+def _agree(text: str) -> None:
+    with tempfile.TemporaryDirectory(prefix="fuzz-") as tmp:
+        program = Path(tmp) / "fuzz.ngc"
+        program.write_text(text)
+        outcome = R.evaluate(R.Case("fuzz.ngc", program))
+    if outcome.status == "out_of_scope" and "rs274 crashed" in outcome.detail:
+        return  # rs274's own bug (reported); nothing to compare
+    if outcome.status == "out_of_scope" and "rs274 rejects it" in outcome.detail:
+        assert "ours: rejects it too" in outcome.detail, f"{outcome.detail}\n--- program ---\n{text}"
+        return
+    assert outcome.status == "match", f"{outcome.status}: {outcome.detail}\n--- program ---\n{text}"
+
+
+@pytest.mark.rs274
+@FUZZ
+@given(random_program)
+def test_random_programs_agree_with_rs274(rs274, text: str) -> None:
+    _agree(text)
+
+
+@pytest.mark.rs274
+@pytest.mark.slow
+@settings(FUZZ, max_examples=1000, derandomize=False)
+@given(random_program)
+def test_random_programs_agree_with_rs274_campaign(rs274, text: str) -> None:
+    _agree(text)
