@@ -171,3 +171,31 @@ def test_clean_results_keeps_only_named_results(store, tmp_path):
     clean_results(store, results)
     assert sorted(p.relative_to(results).as_posix() for p in results.rglob("*")) == \
         sorted([job.id, f"{job.id}/{job.result}"])
+
+
+def _stream_file(path, t, batch_size=1000):
+    from modpkm_cnc.output import JointStreamWriter
+
+    q = np.column_stack([t * 10, -t])
+    with JointStreamWriter(path, ("q1", "q2"), 1000.0, batch_size=batch_size) as w:
+        w.write(t, q, q, q)
+        w.finish()
+    return q
+
+
+@pytest.mark.parametrize("warp", [False, True])
+def test_iter_samples_resumes_at_any_index(tmp_path, warp):
+    from modpkm_cnc.service.pipeline import iter_samples
+
+    n = 35_000
+    t = np.arange(n) / 1000.0
+    if warp:  # a faster clock than the seek assumes: it lands past ``start`` and must fall back
+        t = t / 3
+    q = _stream_file(tmp_path / "s.mcap", t, batch_size=700)
+    for start in (0, 1, 699, 700, 12_345, 20_000, n - 1, n, n + 10):
+        blocks = list(iter_samples(tmp_path / "s.mcap", start, 1000.0))
+        got_t = np.concatenate([b[1] for b in blocks]) if blocks else np.empty(0)
+        np.testing.assert_array_equal(got_t, t[start:])
+        if blocks:
+            assert blocks[0][0] == start
+            np.testing.assert_array_equal(np.concatenate([b[2] for b in blocks]), q[start:])

@@ -146,10 +146,9 @@ def iter_samples(path: os.PathLike, start: int, servo_rate: float) -> Iterator[B
     seek = (start - 10_000) / servo_rate if start > 10_000 and servo_rate > 0 else None
     blocks = from_time(seek)
     first = next(blocks, None)
-    if first is None:
+    if seek is not None and (first is None or first[0] > start):
+        yield from from_time(None)  # the seek overshot: the samples are not on the assumed clock
         return
-    if first[0] > start and seek is not None:
-        yield from from_time(None)
-        return
-    yield first
-    yield from blocks
+    if first is not None:
+        yield first
+        yield from blocks
