@@ -70,8 +70,14 @@ def check_continuity(run: Run) -> None:
         lo1, lo2 = run.evaluate(inner - e, order), run.evaluate(inner - 2 * e, order)
         hi1, hi2 = run.evaluate(inner + e, order), run.evaluate(inner + 2 * e, order)
         left, right = 2 * lo1 - lo2, 2 * hi1 - hi2
-        scale = 1 + np.maximum(np.abs(lo1), np.abs(hi1)).max()
-        assert np.abs(left - right).max() <= tol * scale, (order, np.abs(left - right).max(), scale)
+        # Relative to the size of the derivative over the two neighbouring pieces.
+        frac = np.linspace(0, 1, 9)
+        sl = (run.breaks[:-2, None] + frac * lens[:-1, None]).ravel()
+        sr = (run.breaks[1:-1, None] + frac * lens[1:, None]).ravel()
+        mag = np.maximum(np.abs(run.evaluate(sl, order)).reshape(inner.size, -1).max(axis=1),
+                         np.abs(run.evaluate(sr, order)).reshape(inner.size, -1).max(axis=1))
+        jump = np.abs(left - right).max(axis=1) / (1 + mag)
+        assert jump.max() <= tol, (order, jump.max(), int(jump.argmax()))
 
 
 def ends_match_program(all_runs, moves, axes=AX5) -> None:

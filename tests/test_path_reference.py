@@ -112,27 +112,39 @@ class Reference:
         self.cols = [AXES.index(a) for a in axes]
         self.segs, self.P, self.OT = segs, P, OT
         self.tipmask = np.array([a in "XYZ" for a in axes])
-        self.polys = []
+        polys = []
         for sg in segs:
-            if sg.kind == "arc":
-                # Chord sagitta R dtheta²/8 below 1e-4 P.
-                n = 2 + int(np.clip(sg.tip_length() / np.sqrt(8e-4 * P * 1.0), 64, 200000))
-                pts = sg.sample(n)[:, :3]
+            if sg.kind == "arc" and sg.center is not None:
+                # Chords whose sagitta R dtheta²/8 stays below 1e-4 P.
+                i1, i2, _ = RIGHT_HANDED[sg.plane]
+                R = max(float(np.linalg.norm(sg.S[[i1, i2]] - self._centre(sg))), 1e-9)
+                n = 2 + int(min(abs(sg._sweep()) / np.sqrt(8e-4 * P / R), 400000))
+                polys.append(sg.sample(n)[:, :3])
             else:
-                pts = np.stack([sg.S, sg.E])[:, :3]
-            self.polys.append(pts)
-        ends = np.array([p[-1] for p in self.polys] + [p[0] for p in self.polys])
-        self.tree = cKDTree(ends) if len(ends) else None
+                polys.append(np.stack([sg.S, sg.E])[:, :3])
+        self.vert = np.concatenate(polys) if polys else np.empty((0, 3))
+        # Vertex i joins vertex i + 1 unless a polyline ends there.
+        self.joins = np.ones(len(self.vert), dtype=bool)
+        self.joins[np.cumsum([len(p) for p in polys], dtype=int) - 1] = False
+        self.tree = cKDTree(self.vert)
+
+    @staticmethod
+    def _centre(sg: Seg) -> np.ndarray:
+        i1, i2, _ = RIGHT_HANDED[sg.plane]
+        cc = np.zeros(3)
+        cc[list(CENTER[sg.plane])] = sg.center
+        return cc[[i1, i2]]
 
     def tip_distance(self, X: np.ndarray, near: np.ndarray, radius: float) -> np.ndarray:
-        """Distance (mm) of tip points X (k, 3) to the programmed moves with an end within ``radius``
-        (mm) of ``near``."""
-        idx = self.tree.query_ball_point(near, radius)
-        best = np.full(X.shape[0], np.inf)
-        for i in sorted({i % len(self.polys) for i in idx}):
-            pts = self.polys[i]
-            best = np.minimum(best, _point_segment(X, pts[:-1], pts[1:]).min(1))
-        return best
+        """Distance (mm) of tip points X (k, 3) to the programmed path pieces having a vertex within
+        ``radius`` (mm) of ``near`` (every corner vertex and, on arcs, dense chord vertices)."""
+        idx = np.asarray(self.tree.query_ball_point(near, radius), dtype=int)
+        seg = np.unique(np.concatenate([idx, idx - 1]))
+        seg = seg[(seg >= 0) & (seg < len(self.vert) - 1)]
+        seg = seg[self.joins[seg]]
+        if seg.size == 0:
+            return np.full(X.shape[0], np.inf)
+        return _point_segment(X, self.vert[seg], self.vert[seg + 1]).min(1)
 
     def run_pose(self, runs) -> list:
         """For each run, a function s -> programmed pose (n, naxes) at the same path parameter; checks
@@ -165,25 +177,31 @@ def _sample_at(seg: Seg, f: np.ndarray) -> np.ndarray:
     return np.array([np.interp(f, np.linspace(0, 1, n), pts[:, c]) for c in range(6)]).T
 
 
-def blend_deviations(runs, ref: Reference, samples: int = 200) -> tuple[float, float]:
+def blend_deviations(runs, ref: Reference, samples: int = 200, limit: int | None = None,
+                     with_lines: bool = False):
     """Largest tip deviation (mm) from the programmed tip path and largest orientation deviation (deg,
-    rotary norm) from the programmed orientation at the same path parameter, over all blends."""
-    worst_tip = worst_rot = 0.0
+    rotary norm) from the programmed orientation at the same path parameter, over all blends (or
+    ``limit`` of them, evenly spread). With ``with_lines``: arrays (line, tip, rot) per blend checked."""
     rot = ~ref.tipmask
     poses = ref.run_pose(runs)
-    for run, pose in zip(runs, poses, strict=True):
-        for k in np.flatnonzero(np.array(run.kinds) == "blend"):
-            a, b = run.breaks[k], run.breaks[k + 1]
-            s = np.linspace(a, b, samples)
-            X = run.evaluate(s)
-            tipx = X[:, ref.tipmask]
-            # The corner lies within the blend's own length (plus the tolerance) of its start point.
-            arclen = np.linalg.norm(np.diff(tipx, axis=0), axis=1).sum()
-            dtip = ref.tip_distance(tipx, tipx[0], 1.01 * arclen + 2 * ref.P + 1e-6)
-            worst_tip = max(worst_tip, dtip.max())
-            if rot.any():
-                worst_rot = max(worst_rot, np.linalg.norm(X[:, rot] - pose(s)[:, rot], axis=1).max())
-    return worst_tip, worst_rot
+    todo = [(r, k) for r in range(len(runs)) for k in np.flatnonzero(np.array(runs[r].kinds) == "blend")]
+    if limit is not None and len(todo) > limit:
+        todo = [todo[i] for i in np.linspace(0, len(todo) - 1, limit).astype(int)]
+    res = np.zeros((len(todo), 3))
+    for n, (r, k) in enumerate(todo):
+        run = runs[r]
+        s = np.linspace(run.breaks[k], run.breaks[k + 1], samples)
+        X = run.evaluate(s)
+        tipx = X[:, ref.tipmask]
+        # The corner lies within the blend's own length (plus the tolerance) of its start point.
+        arclen = np.linalg.norm(np.diff(tipx, axis=0), axis=1).sum()
+        res[n, 0] = run.lines[k]
+        res[n, 1] = ref.tip_distance(tipx, tipx[0], 1.01 * arclen + 2 * ref.P + 1e-6).max()
+        if rot.any():
+            res[n, 2] = np.linalg.norm(X[:, rot] - poses[r](s)[:, rot], axis=1).max()
+    if with_lines:
+        return res[:, 0].astype(int), res[:, 1], res[:, 2]
+    return (float(res[:, 1].max()) if len(res) else 0.0, float(res[:, 2].max()) if len(res) else 0.0)
 
 
 # -- self-tests of the reference ---------------------------------------------------------------------

@@ -189,9 +189,7 @@ class _Builder:
             raise GCodeError(self.source, mv.line, 1, f"{mv.kind} move without an end position")
         for i, a in self.missing:
             if end[i] != 0.0:
-                name = f"machine {self.opt.machine}" if self.opt.machine else "the machine"
-                raise GCodeError(self.source, mv.line, 1,
-                                 f"axis {a} is not on {name} (axes {' '.join(self.axes)})")
+                self._axis_error(mv.line, a)
         rapid = mv.kind == "rapid"
         if self.lines:
             if tuple(mv.tool_offset) != self.run_offset:
@@ -231,6 +229,10 @@ class _Builder:
         if mv.path_mode == "exact_stop":
             self._stop(mv.line, "exact_stop")
 
+    def _axis_error(self, line: int, axis: str) -> None:
+        name = f"machine {self.opt.machine}" if self.opt.machine else "the machine"
+        raise GCodeError(self.source, line, 1, f"axis {axis} is not on {name} (axes {' '.join(self.axes)})")
+
     def _geometry(self, mv: Move) -> tuple | None:
         """(code, L, P0, D, R, th0, om, a1, a2) of the piece from the current position, or None."""
         s6, e6 = self.pos, mv.end
@@ -244,6 +246,9 @@ class _Builder:
                 R, th0, sweep, axial, L, e1, e2, nrm = g
                 if L < EPS_TIP:
                     return None
+                for a in (e1, e2):
+                    if a not in self.axes:  # an arc sweeping through an axis the machine lacks
+                        self._axis_error(mv.line, a)
                 a1, a2 = self.axes.index(e1), self.axes.index(e2)
                 dd = [x / L for x in delta]
                 # In-plane motion comes from the circle; D keeps the rest and the end-radius correction.

@@ -1,0 +1,189 @@
+"""Picture of a tool path: programmed polyline, blended path, stops; whole part and one corner zoomed.
+
+Matplotlib with the Agg backend (no display needed). XY projection of the tool tip (mm).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from modpkm_cnc.interpreter.moves import Move
+from modpkm_cnc.path.build import PathOptions, build_path
+from modpkm_cnc.path.run import Run, Stop
+
+_SAMPLES = {"line": 2, "rotary": 2, "arc": 48, "helix": 48, "blend": 24}
+
+
+@dataclass
+class Drawn:
+    """Polylines (NaN separated, (k, naxes)) of a built path, its blends and its stops."""
+
+    feed: np.ndarray
+    rapid: np.ndarray
+    blends: np.ndarray
+    turns: list[tuple[float, np.ndarray, float]]  # (tip turning angle rad, mid pose, chord mm) per blend
+    stops: list[tuple[Stop, np.ndarray]]
+    counts: Counter
+    n_runs: int
+    n_pieces: int
+
+
+def sample_run(run: Run, which: np.ndarray) -> np.ndarray:
+    """Poses along the pieces selected by ``which`` (bool per piece), NaN rows between pieces."""
+    idx = np.flatnonzero(which)
+    if idx.size == 0:
+        return np.empty((0, len(run.axes)))
+    n = np.array([_SAMPLES[run.kinds[i]] for i in idx])
+    a, b = run.breaks[idx], run.breaks[idx + 1]
+    f = np.concatenate([np.linspace(0, 1, k) for k in n])
+    rep = np.repeat(np.arange(idx.size), n)
+    X = run.evaluate(a[rep] + f * (b - a)[rep])
+    # A NaN row after each piece keeps matplotlib from joining separate pieces.
+    ends = np.cumsum(n)
+    return np.insert(X, ends, np.nan, axis=0)
+
+
+def draw(moves: Iterable[Move], axes: tuple[str, ...], options: PathOptions, source: str) -> Drawn:
+    feed, rapid, blends, turns, stops = [], [], [], [], []
+    counts: Counter = Counter()
+    last_end = None
+    n_runs = n_pieces = 0
+    tip = [axes.index(a) for a in ("X", "Y", "Z") if a in axes]
+    for item in build_path(moves, axes=axes, options=options, source=source):
+        if isinstance(item, Stop):
+            counts[item.reason] += 1
+            if last_end is not None:
+                stops.append((item, last_end))
+            continue
+        n_runs += 1
+        n_pieces += item.n_pieces
+        isb = np.array(item.kinds) == "blend"
+        feed.append(sample_run(item, ~item.rapid))
+        rapid.append(sample_run(item, item.rapid))
+        blends.append(sample_run(item, isb))
+        k = np.flatnonzero(isb)
+        if k.size:
+            a, b = item.breaks[k], item.breaks[k + 1]
+            t0, t1 = item.evaluate(a, 1)[:, tip], item.evaluate(b, 1)[:, tip]
+            cosang = np.einsum("ij,ij->i", t0, t1) / np.maximum(
+                np.linalg.norm(t0, axis=1) * np.linalg.norm(t1, axis=1), 1e-300)
+            mid = item.evaluate((a + b) / 2)
+            chord = np.linalg.norm(item.evaluate(b)[:, tip] - item.evaluate(a)[:, tip], axis=1)
+            turns.extend(zip(np.arccos(np.clip(cosang, -1, 1)), mid, chord, strict=True))
+        last_end = item.evaluate(np.array([item.length]))[0]
+
+    def cat(xs: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(xs) if xs else np.empty((0, len(axes)))
+    return Drawn(cat(feed), cat(rapid), cat(blends), turns, stops, counts, n_runs, n_pieces)
+
+
+def _exact(moves: list[Move]) -> list[Move]:
+    """The programmed path: the same moves kept exactly (no blending, no G64 Q merging)."""
+    return [dataclasses.replace(m, path_mode="exact_path", q_tol=0.0) if m.kind in ("feed", "arc", "rapid")
+            else m for m in moves]
+
+
+def _sharpest_blend(d: Drawn, P: float, ix: int, iy: int) -> tuple[float, float, float] | None:
+    """Zoom window on the blend turning the tip the most (the most telling corner)."""
+    if not d.turns:
+        return None
+    _, mid, chord = max(d.turns, key=lambda t: t[0])
+    return float(mid[ix]), float(mid[iy]), float(max(1.2 * chord, 8 * P))
+
+
+def plot_path(moves: list[Move], out: Path, *, axes: tuple[str, ...], options: PathOptions,
+              source: str = "<program>", zoom: tuple[float, float, float] | None = None,
+              title: str = "") -> dict:
+    """Write the picture to ``out`` (PNG); returns a summary (counts, zoom window)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ix, iy = axes.index("X"), axes.index("Y")
+    blended = draw(moves, axes, options, source)
+    programmed = draw(_exact(moves), axes, options, source)
+    if zoom is None:
+        zoom = _sharpest_blend(blended, options.path_tolerance, ix, iy)
+
+    fig, (full, near) = plt.subplots(1, 2, figsize=(15, 7.5), layout="constrained")
+    c = blended.counts
+    stop_text = ", ".join(f"{k} {v}" for k, v in sorted(c.items(), key=lambda kv: -kv[1]))
+    full.set_title(f"{title or source}\n{blended.n_runs} runs, {blended.n_pieces} pieces, "
+                   f"{len(blended.turns)} blends; stops: {stop_text}", fontsize=9)
+    _panel(full, programmed, blended, ix, iy, None, options.path_tolerance)
+    if zoom is not None:
+        x0, y0, r = zoom
+        full.add_patch(plt.Rectangle((x0 - r, y0 - r), 2 * r, 2 * r, fill=False, ec="tab:green", lw=1.2))
+        near.set_title(f"zoom at X{x0:.5g} Y{y0:.5g} (±{r:.3g} mm)\ngreen band: programmed path ± P "
+                       f"(P = {options.path_tolerance:g} mm; a G64 P in the program overrides it)",
+                       fontsize=9)
+        _panel(near, programmed, blended, ix, iy, zoom, options.path_tolerance)
+    else:
+        near.set_title("no blended corner to zoom on")
+        near.axis("off")
+    full.legend(loc="best", fontsize=7, framealpha=0.85)
+    near.legend(loc="upper right", fontsize=7, framealpha=0.85)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return {"runs": blended.n_runs, "pieces": blended.n_pieces, "blends": len(blended.turns),
+            "stops": dict(blended.counts), "zoom": zoom}
+
+
+def _panel(ax, programmed: Drawn, blended: Drawn, ix: int, iy: int,
+           zoom: tuple[float, float, float] | None, P: float) -> None:
+    zoomed = zoom is not None
+    if zoomed:
+        x0, y0, r = zoom
+        ax.set_xlim(x0 - r, x0 + r)
+        ax.set_ylim(y0 - r, y0 + r)
+        ax.set_aspect("equal", adjustable="box")
+        # A stroke of width 2P with round caps and joins is exactly the set of points within P of the
+        # programmed path: the tolerance tube, drawn to scale.
+        fig = ax.figure
+        fig.canvas.draw()
+        width_pt = ax.get_window_extent().width * 72 / fig.dpi * (2 * P) / (2 * r)
+        p = programmed.feed
+        ax.plot(p[:, ix], p[:, iy], color="tab:green", alpha=0.25, lw=max(width_pt, 0.5),
+                solid_capstyle="round", solid_joinstyle="round")
+        ax.plot([], [], color="tab:green", alpha=0.25, lw=8, label=f"programmed ± P (P = {P:g} mm)")
+    else:
+        ax.set_aspect("equal", adjustable="datalim")
+    p, pr = programmed.feed, programmed.rapid
+    ax.plot(p[:, ix], p[:, iy], color="0.45", lw=0.8, label="programmed (feed)")
+    ax.plot(pr[:, ix], pr[:, iy], color="0.6", lw=0.8, ls=":", label="programmed (rapid)")
+    ax.plot(blended.feed[:, ix], blended.feed[:, iy], color="tab:blue", lw=1.4 if zoomed else 0.7,
+            label="tool path (feed)")
+    ax.plot(blended.rapid[:, ix], blended.rapid[:, iy], color="tab:orange", lw=1.0, ls="--",
+            label="tool path (rapid)")
+    if zoomed:
+        b = blended.blends
+        ax.plot(b[:, ix], b[:, iy], color="tab:red", lw=2.0, label="corner blends (G2 quintic)")
+    groups = {"corner": [], "reversal": [], "other": []}
+    for st, pos in blended.stops:
+        groups[st.reason if st.reason in groups else "other"].append((st, pos))
+    style = {"corner": ("X", "crimson", "stop: unblendable corner"),
+             "reversal": ("X", "purple", "stop: reversal"),
+             "other": ("o", "black", "stop: event, exact stop or rapid/feed")}
+    for key, items in groups.items():
+        if not items:
+            continue
+        mk, col, label = style[key]
+        xy = np.array([pos[[ix, iy]] for _, pos in items])
+        ax.plot(xy[:, 0], xy[:, 1], mk, color=col, ms=8 if zoomed else 4,
+                mfc="none" if mk == "o" else col, ls="none", label=label)
+        if zoomed:
+            x0, y0, r = zoom
+            for st, pos in items:
+                if abs(pos[ix] - x0) < r and abs(pos[iy] - y0) < r:
+                    ax.annotate(f"{st.reason} (line {st.line})", (pos[ix], pos[iy]), xytext=(6, 6),
+                                textcoords="offset points", fontsize=8)
+    ax.set_xlabel("X (mm)")
+    ax.set_ylabel("Y (mm)")
+    ax.grid(True, lw=0.3, alpha=0.5)
