@@ -142,15 +142,16 @@ def test_g81_incremental_g98_uses_the_initial_level() -> None:
 
 
 def test_g83_peck_drilling_backs_off_by_0_010_inch() -> None:
-    got = cycle_moves("G0 X7 Y1 Z1\nG98 G83 Z-5 R2 Q2 F100\n")
-    # below R: first straight up to R (2); pecks to 0, -2, -4, then -5; after each peck a rapid out
-    # to the clear plane (2) and back down to 0.254 mm (0.010 in) above the last depth.
+    got = cycle_moves("G0 X5 Y10 Z5\nG98 G83 Z-3 R2 Q1 F100\n")
+    # above R: traverse at Z5, down to R (2); pecks of Q=1 to 1, 0, -1, -2, then -3; between pecks
+    # a rapid out to R and back down to 0.254 mm (0.010 in) above the last depth; G98: the last
+    # retract goes to the initial level Z5 (LinuxCNC 2.9 as its rs274 shows).
     d = 0.254
-    assert got == [("r", (7, 1, 1)), ("r", (7, 1, 2)), ("r", (7, 1, 2)),
-                   ("f", (7, 1, 0)), ("r", (7, 1, 2)), ("r", (7, 1, d)),
-                   ("f", (7, 1, -2)), ("r", (7, 1, 2)), ("r", (7, 1, -2 + d)),
-                   ("f", (7, 1, -4)), ("r", (7, 1, 2)), ("r", (7, 1, -4 + d)),
-                   ("f", (7, 1, -5)), ("r", (7, 1, 2))]
+    want = [("r", (5, 10, 5)), ("r", (5, 10, 5)), ("r", (5, 10, 2))]
+    for depth in (1, 0, -1, -2):
+        want += [("f", (5, 10, depth)), ("r", (5, 10, 2)), ("r", (5, 10, depth + d))]
+    want += [("f", (5, 10, -3)), ("r", (5, 10, 5))]
+    assert [(k, pytest.approx(p)) for k, p in got] == [(k, p) for k, p in want]
 
 
 def test_g73_g82_g85_g89_bodies() -> None:

@@ -167,7 +167,7 @@ def _body(it: Interpreter, motion: int, ia: int, ib: int, ic: int, aa: float, bb
         while depth > bottom:
             feed(depth)
             if motion == 830:
-                rapid(clear)
+                rapid(r)  # LinuxCNC 2.9 backs out to the R plane between pecks
             rapid(depth + G83_RAPID_DELTA)
             depth -= q
         feed(bottom)

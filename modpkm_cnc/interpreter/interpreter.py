@@ -1470,6 +1470,10 @@ class Interpreter:
                 raise self.error("F word missing with inverse time arc move")
         elif self.feed == 0.0:
             raise self.error("Cannot make arc with zero feed rate")
+        if self.rot % 360.0 and self.plane != 170:
+            # rotating the XY plane tilts an XZ/YZ arc out of every machine plane: a Move cannot hold it
+            raise self.error(f"unsupported: G{self.plane // 10} arc in a coordinate system rotated by "
+                             f"G10 L2 R{self.rot:g} (only XY arcs can be rotated)")
         has_r = "r" in words
         has_ijk = o1 in words or o2 in words
         if o3 in words:
