@@ -405,3 +405,18 @@ def test_moves_before_an_error_are_yielded_lazily(tmp_path) -> None:
 def test_missing_file_is_a_gcode_error(tmp_path) -> None:
     with pytest.raises(GCodeError):
         list(interpret(tmp_path / "absent.ngc"))
+
+
+def test_changing_the_active_offset_does_not_move_the_machine() -> None:
+    # G10 L2 on the active system: the next move without X keeps the machine X (1), the program
+    # X becomes 1 - 5 = -4; "G0 X1" then goes to machine 6.
+    assert [e[:2] for e in ends("G0 X1\nG10 L2 P1 X5\nG0 Y1\nG0 X1\n")] == [(1, 0), (1, 1), (6, 1)]
+    assert [e[0] for e in ends("G0 X1\n#5221=5\nG0 Y1\nG0 X1\n")] == [1, 1, 6]
+
+
+def test_g10_l20_in_a_rotated_system() -> None:
+    # R30: the machine point of program (2, 1) is (2cos30 - sin30, 2sin30 + cos30); L20 X0 Y0 makes it
+    # the origin, so program (1, 0) is that point plus (cos30, sin30).
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    e = ends("G10 L2 P1 R30\nG0 X2 Y1\nG10 L20 P1 X0 Y0\nG0 X1\n")
+    assert e[-1][:2] == approx((2 * c - s + c, 2 * s + c + s), abs=1e-9)

@@ -367,6 +367,11 @@ class Interpreter:
             q[0], q[1] = c * q[0] + s * q[1], -s * q[0] + c * q[1]
         return [q[k] - g[k] for k in range(6)]
 
+    def _rebase(self, end: tuple[float, ...]) -> None:
+        """Offsets changed: the machine stays at ``end``, the program position follows."""
+        self._update_offsets()
+        self.cur = self.to_program(end)
+
     def _set_origin(self, index: int) -> None:
         end = self._end()
         self.coord_index = index
@@ -435,16 +440,17 @@ class Interpreter:
 
     def _param_written(self, key: int, value: float) -> None:
         """Writing an offset parameter changes the stored offset (as LinuxCNC's G10 would)."""
+        before = self._end()
         if 5221 <= key <= 5389 and (key - 5221) % 20 < 6:
             index, k = (key - 5221) // 20 + 1, (key - 5221) % 20
             self.coord[index][k] = value  # offset parameters are machine units (mm)
             if index == self.coord_index:
-                self._set_origin(index)
+                self._rebase(before)
         elif 5230 <= key <= 5390 and (key - 5230) % 20 == 0:
             index = (key - 5230) // 20 + 1
             self.coord_rot[index] = value
             if index == self.coord_index:
-                self._set_origin(index)
+                self._rebase(before)
 
     # -- moves ------------------------------------------------------------------------------------
     def _end(self) -> tuple[float, float, float, float, float, float]:
@@ -1344,19 +1350,26 @@ class Interpreter:
                 raise self.word_error(block, "r", "R not allowed in G10 L20")
             index = p or self.coord_index
             org = self.coord[index]
+            before = self._end()
             if "r" in words:
                 self.coord_rot[index] = words["r"]
                 self.params.numbered[5210 + 20 * index] = words["r"]
+            if ell == 20:
+                # the offset that puts the current machine point at the given program coordinates:
+                # machine = rotate(program + G92, R of system P) + offset
+                target = [self._from_prog(k, words[a]) if a in words else self.cur[k]
+                          for a, k in _AXIS_INDEX.items()]
+                q = [t + g for t, g in zip(target, self.g92, strict=True)]
+                t = math.radians(self.coord_rot[index])
+                if t:
+                    c, s_ = math.cos(t), math.sin(t)
+                    q[0], q[1] = c * q[0] - s_ * q[1], s_ * q[0] + c * q[1]
             for a, k in _AXIS_INDEX.items():
                 if a in words:
-                    v = self._from_prog(k, words[a])
-                    if ell == 2:
-                        org[k] = v
-                    else:
-                        org[k] = self.cur[k] + self.coord[self.coord_index][k] - v
+                    org[k] = self._from_prog(k, words[a]) if ell == 2 else before[k] - q[k]
                     self.params.numbered[5201 + 20 * index + k] = org[k]
             if index == self.coord_index:
-                self._set_origin(index)
+                self._rebase(before)
         elif ell in (1, 10, 11):
             if ell == 11:
                 raise self.code_error(block, "g", 100, "unsupported: G10 L11")
