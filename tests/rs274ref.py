@@ -37,6 +37,10 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from modpkm_cnc.interpreter.moves import Move
 
 REPO = Path(__file__).resolve().parents[1]
 CORPUS_DIR = REPO / ".." / "shared" / "gcode-corpus"
@@ -241,7 +245,8 @@ def _run_once(program: Path, work: Path, timeout: float, cwd_program: Path | Non
 # Comparable records
 # --------------------------------------------------------------------------------------------------
 
-Vec6 = tuple[float, float, float, float, float, float]
+Vec6 = tuple[float, ...]  # X Y Z A B C
+ORIGIN: Vec6 = (0.0,) * 6
 MOTION = ("rapid", "feed", "arc")
 
 
@@ -326,7 +331,7 @@ class _Canon:
         if self.rotation:
             t = math.radians(self.rotation)
             q[0], q[1] = q[0] * math.cos(t) - q[1] * math.sin(t), q[0] * math.sin(t) + q[1] * math.cos(t)
-        return tuple(q[i] + self.g5x[i] for i in range(6))  # type: ignore[return-value]
+        return tuple(q[i] + self.g5x[i] for i in range(6))
 
     @property
     def tol(self) -> float:
@@ -345,7 +350,7 @@ def parse_trace(trace: str) -> list[Rec]:
     """rs274 canonical trace -> records in the G53 frame (mm, deg, mm/min)."""
     canon = _Canon()
     recs: list[Rec] = []
-    pos: Vec6 = (0.0,) * 6  # type: ignore[assignment]
+    pos: Vec6 = ORIGIN
     for line, cmd, args in trace_commands(trace):
         if cmd == "USE_LENGTH_UNITS":
             canon.unit = _UNITS[args.strip()]
@@ -373,7 +378,7 @@ def parse_trace(trace: str) -> list[Rec]:
             pos = end
         elif cmd == "ARC_FEED":
             recs.append(_arc(canon, line, _nums(args), pos))
-            pos = recs[-1].end  # type: ignore[assignment]
+            pos = recs[-1].end or pos
         elif cmd == "DWELL":
             recs.append(Rec("dwell", line, value=_nums(args)[0], tol=PRINT_HALF_ULP))
         elif cmd == "SELECT_TOOL":
@@ -478,30 +483,26 @@ def _last_spindle(recs: Sequence[Rec]) -> float:
     return next((r.value for r in reversed(recs) if r.kind == "spindle"), 0.0)
 
 
-def from_ours(moves: Iterable[object], add_end: bool = False) -> list[Rec]:
+def from_ours(moves: Iterable[Move], add_end: bool = False) -> list[Rec]:
     """Our :class:`Move` stream -> records (inverse-time feeds converted to units/min).
 
     ``add_end`` adds a program end after the last move (where M2 was appended for rs274).
     """
     recs: list[Rec] = []
-    pos: Vec6 = (0.0,) * 6  # type: ignore[assignment]
+    pos: tuple[float, ...] = ORIGIN
     for m in moves:
-        kind = m.kind  # type: ignore[attr-defined]
-        if kind in MOTION:
-            end = tuple(float(v) for v in m.end)  # type: ignore[attr-defined]
-            rec = Rec(kind, m.line, end=end, center=m.center, plane=m.plane, turns=m.turns,  # type: ignore[attr-defined]
-                      tool_offset=tuple(m.tool_offset))  # type: ignore[attr-defined]
-            if kind != "rapid":
-                feed = m.feed  # type: ignore[attr-defined]
-                if m.feed_mode == "inverse_time":  # type: ignore[attr-defined]
-                    feed *= move_length(pos, rec)
-                rec = replace(rec, feed=feed)
+        if m.kind in MOTION:
+            assert m.end is not None
+            rec = Rec(m.kind, m.line, end=tuple(map(float, m.end)), center=m.center, plane=m.plane,
+                      turns=m.turns, tool_offset=tuple(m.tool_offset))
+            if m.kind != "rapid":
+                scale = move_length(pos, rec) if m.feed_mode == "inverse_time" else 1.0
+                rec = replace(rec, feed=m.feed * scale)
             recs.append(rec)
-            pos = end  # type: ignore[assignment]
-        elif kind in ("dwell", "tool_change", "pause", "end", "spindle", "coolant"):
-            recs.append(Rec(kind, m.line, value=float(m.value)))  # type: ignore[attr-defined]
-        if kind not in MOTION and m.end is not None:  # type: ignore[attr-defined]
-            pos = tuple(float(v) for v in m.end)  # type: ignore[attr-defined] # G43 moves the tip
+        elif m.kind in ("dwell", "tool_change", "pause", "end", "spindle", "coolant"):
+            recs.append(Rec(m.kind, m.line, value=float(m.value)))
+        if m.end is not None:  # events carry the position too: G43 moves the tool tip
+            pos = tuple(map(float, m.end))
     if add_end:
         recs.append(Rec("end", recs[-1].where if recs else 0))
     return normalise(recs)
@@ -611,7 +612,7 @@ def first_difference(ours: Sequence[Rec], ref: Sequence[Rec]) -> Difference | No
     micrometres as null moves) is passed over on either side when it is what keeps them apart.
     """
     i = j = 0
-    pos_ours = pos_ref = (0.0,) * 6
+    pos_ours = pos_ref = ORIGIN
     tol = POS_TOL
     while i < len(ours) or j < len(ref):
         a = ours[i] if i < len(ours) else None
@@ -713,7 +714,7 @@ def _interp_case(script: Path, root: Path) -> Case | None:
 # --------------------------------------------------------------------------------------------------
 
 
-def our_interpreter() -> tuple[type, Callable[..., Iterator[object]]]:
+def our_interpreter() -> tuple[type, Callable[..., Iterator[Move]]]:
     """(InterpreterOptions, interpret) of modpkm_cnc.interpreter."""
     try:
         from modpkm_cnc.interpreter import InterpreterOptions, interpret
@@ -722,7 +723,7 @@ def our_interpreter() -> tuple[type, Callable[..., Iterator[object]]]:
     return InterpreterOptions, interpret
 
 
-def run_ours(case: Case, require_end: bool = True) -> list[object]:
+def run_ours(case: Case, require_end: bool = True) -> list[Move]:
     """Interpret a case with our interpreter, from the same tool table as rs274 (mm)."""
     InterpreterOptions, interpret = our_interpreter()
 
