@@ -166,17 +166,18 @@ class _Conditioning:
         if not self._poses:
             return
         poses, lines = np.concatenate(self._poses), np.concatenate(self._lines)
-        cond = self._machine.conditioning(poses)
         self._poses, self._lines, self._count = [], [], 0
-        psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
-        for name, values, pick, better in (
-            ("psi_max", np.nanmax(psi, axis=1), np.argmax, np.greater),
-            ("psi_min", np.nanmin(psi, axis=1), np.argmin, np.less),
-            ("kappa_max", cond.kappa, np.argmax, np.greater),
-        ):
-            i = int(pick(values))
-            if better(values[i], getattr(self, name).value):
-                setattr(self, name, Extreme(float(values[i]), int(lines[i])))
+        for k in range(0, len(poses), self.batch):  # bounded memory for one very long run
+            cond = self._machine.conditioning(poses[k:k + self.batch])
+            psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
+            for name, values, pick, better in (
+                ("psi_max", np.nanmax(psi, axis=1), np.argmax, np.greater),
+                ("psi_min", np.nanmin(psi, axis=1), np.argmin, np.less),
+                ("kappa_max", cond.kappa, np.argmax, np.greater),
+            ):
+                i = int(pick(values))
+                if better(values[i], getattr(self, name).value):
+                    setattr(self, name, Extreme(float(values[i]), int(lines[k + i])))
 
 
 def default_origin(machine: Machine) -> np.ndarray:
