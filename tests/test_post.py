@@ -88,7 +88,11 @@ def test_summary_is_json_and_consistent(tmp_path, biglide3):
         assert 0 <= a.velocity_fraction <= 1 and 0 <= a.acceleration_fraction <= 1
     assert summary.max_jerk == pytest.approx(np.abs(np.diff(s.qdd, axis=0)).max() * 1000.0)
     assert 0.5 <= summary.psi_min.value <= 1 <= summary.psi_max.value <= 2
-    assert summary.psi_max.line in range(2, 6)
+    # On the square [0, 20]² the largest ψ is at its (+, +) corner (closest to the parallel singularity
+    # on X = Y), reached at the end of line 3 / start of line 4; the blend cuts it by 0.01 mm.
+    corner = biglide3.conditioning([[20.0, 20.0, 0.0]]).psi.max()
+    assert summary.psi_max.value == pytest.approx(corner, rel=1e-3)
+    assert summary.psi_max.line in (3, 4) and summary.kappa_max.line in (3, 4)
     assert read_metadata(out)["modpkm.summary"] == d
 
 
