@@ -85,20 +85,19 @@ def test_radius_mismatch_is_absorbed_and_end_is_exact():
 
 
 def _fd_check(run: Run, n: int = 400) -> None:
-    """Derivatives of evaluate against central differences inside every piece."""
-    h = 1e-5
+    """Derivatives of evaluate against central differences inside every piece (step a small fraction
+    of the piece, so that micron-long blends are resolved too)."""
     for k in range(run.n_pieces):
         a, b = run.breaks[k], run.breaks[k + 1]
-        if b - a < 20 * h:
+        h = min(1e-5, 1e-3 * (b - a))
+        if h < 1e-9:
             continue
         s = np.linspace(a + 2 * h, b - 2 * h, max(3, n // run.n_pieces))
-        p0, pp, pm = run.evaluate(s), run.evaluate(s + h), run.evaluate(s - h)
+        pp, pm = run.evaluate(s + h), run.evaluate(s - h)
         d1, d2 = run.evaluate(s, 1), run.evaluate(s, 2)
         assert np.allclose((pp - pm) / (2 * h), d1, atol=1e-6 * (1 + np.abs(d1).max()))
-        scale = 1 + np.abs(d2).max()
-        assert np.allclose((pp - 2 * p0 + pm) / h**2, d2, atol=3e-3 * scale)
-        assert np.allclose((run.evaluate(s + h, 1) - run.evaluate(s - h, 1)) / (2 * h), d2,
-                           atol=1e-5 * scale)
+        fd2 = (run.evaluate(s + h, 1) - run.evaluate(s - h, 1)) / (2 * h)
+        assert np.allclose(fd2, d2, atol=1e-5 * (1 + np.abs(d2).max()))
 
 
 def test_derivatives_match_finite_differences_on_every_kind():

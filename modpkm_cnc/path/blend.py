@@ -40,7 +40,7 @@ _SMOOTH_EPS = 1e-10     # per mm (and per mm² for second derivatives): junction
 _K = np.linspace(0.0, 1.0, 65)
 _ALPHA, _BETA, _DALPHA, _DBETA = quintic_unit_shape(_K)
 _KV, _MV = 33, 17       # blend samples, neighbour samples per side in the dense verification
-_CHUNK = 2048
+_CHUNK = 512   # corners per batch: bounds the temporary arrays (a few MB)
 
 
 @dataclass(frozen=True)
@@ -124,15 +124,18 @@ def _line_line_size(w1: np.ndarray, w2: np.ndarray, tscale: np.ndarray, rscale: 
     """Largest d within tolerance for straight neighbours with directions w1, w2 (c, n) (tip deviation
     scaled by ``tscale`` (c,) = 1/P, orientation by ``rscale`` = 1/tolerance), and whether the blend keeps
     a usable tip speed."""
-    X = _ALPHA[None, :, None] * w1[:, None, :] + _BETA[None, :, None] * w2[:, None, :]  # (c, K, n), d = 1
-    xt, w1t, w2t = X[:, :, tip], w1[:, tip], w2[:, tip]
-    dtip = np.minimum(_seg_dist(xt, -w1t), _seg_dist(xt, w2t)).max(axis=1) * tscale
-    delta = dtip
+    w1t, w2t = w1[:, tip], w2[:, tip]
+    xt = _ALPHA[None, :, None] * w1t[:, None, :] + _BETA[None, :, None] * w2t[:, None, :]  # (c, K, 3), d = 1
+    delta = np.minimum(_seg_dist(xt, -w1t), _seg_dist(xt, w2t)).max(axis=1) * tscale
     if rot.size:
-        prog = (2 * _K - 1)[None, :, None] * np.where((_K < 0.5)[None, :, None], w1[:, None, rot],
-                                                        w2[:, None, rot])
-        drot = np.linalg.norm(X[:, :, rot] - prog, axis=2).max(axis=1) * rscale
-        delta = np.maximum(delta, drot)
+        turning = np.flatnonzero(np.abs(w1[:, rot] - w2[:, rot]).max(axis=1) > 0)
+        if turning.size:
+            r1, r2 = w1[turning][:, rot], w2[turning][:, rot]
+            xr = _ALPHA[None, :, None] * r1[:, None, :] + _BETA[None, :, None] * r2[:, None, :]
+            prog = (2 * _K - 1)[None, :, None] * np.where((_K < 0.5)[None, :, None], r1[:, None, :],
+                                                            r2[:, None, :])
+            drot = np.sqrt(np.einsum("ckn,ckn->ck", xr - prog, xr - prog)).max(axis=1) * rscale
+            delta[turning] = np.maximum(delta[turning], drot)
     d = _MARGIN / np.maximum(delta, 1e-300)
     vt = 0.5 * (_DALPHA[None, :, None] * w1t[:, None, :] + _DBETA[None, :, None] * w2t[:, None, :])
     ok = np.linalg.norm(vt, axis=2).min(axis=1) >= _MIN_TIP_SPEED
@@ -143,7 +146,8 @@ def _seg_dist(x: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Distance of points x (c, K, n) to the segments {sigma g, sigma in [0, 2]} (g (c, n))."""
     gg = np.maximum(np.einsum("cn,cn->c", g, g), 1e-300)
     sig = np.clip(np.einsum("ckn,cn->ck", x, g) / gg[:, None], 0.0, 2.0)
-    return np.linalg.norm(x - sig[:, :, None] * g[:, None, :], axis=2)
+    r = x - sig[:, :, None] * g[:, None, :]
+    return np.sqrt(np.einsum("ckn,ckn->ck", r, r))
 
 
 def blend_coefficients(base: CircLin, L: np.ndarray, j: np.ndarray, d: np.ndarray) -> np.ndarray:

@@ -258,8 +258,8 @@ class _Builder:
                 dd[a2] = (e6[AXES.index(e2)] - (cc2 + R * math.sin(th1))) / L
                 code = HELIX if abs(axial) >= EPS_TIP else ARC
                 return code, L, p0, dd, R, th0, sweep / L, a1, a2
-        lt = math.sqrt(sum((e6[c] - s6[c]) ** 2 for c in self.tip6))
-        lr = math.sqrt(sum((e6[c] - s6[c]) ** 2 for c in self.rot6))
+        lt = math.hypot(*[e6[c] - s6[c] for c in self.tip6])
+        lr = math.hypot(*[e6[c] - s6[c] for c in self.rot6])
         if lt >= EPS_TIP:
             code, L = LINE, lt
         elif lr >= EPS_ROT:
@@ -338,6 +338,7 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
     pcap = np.concatenate([cap[kb], bcap])[order]
     pper = np.concatenate([per_tip[kb], bper])[order]
     bounds = np.searchsorted(grp, np.arange(int(gid[-1]) + 2))
+    blend_T = 2 * jn.d[bj]
     stop_j = np.flatnonzero(stops)
     feed_mode = c.run_feed_mode or "per_minute"
     for g in range(int(gid[-1]) + 1):
@@ -350,7 +351,7 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
             axes=c.axes, tool_offset=c.run_offset, feed_mode=feed_mode,
             breaks=np.concatenate([[0.0], np.cumsum(plen[sl])]), lines=pline[sl], rapid=prap[sl],
             codes=pcode[sl], sub=sub, circlin=trimmed.take(fam[sl][~gb]), blend_coef=coef[fam[sl][gb]],
-            blend_T=2 * jn.d[bj][fam[sl][gb]], cap=pcap[sl], per_tip=pper[sl],
+            blend_T=blend_T[fam[sl][gb]], cap=pcap[sl], per_tip=pper[sl],
             tip_cols=tuple(int(i) for i in c.tip))
         if g < stop_j.size:
             j = stop_j[g]
