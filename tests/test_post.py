@@ -186,8 +186,9 @@ def test_cli_prints_table_or_json_and_errors_without_traceback(tmp_path, capsys)
     prog.write_text(SQUARE)
     out = tmp_path / "o.mcap"
     assert main(["post", str(prog), "--machine", "biglide3", "-o", str(out)]) == 0
-    table = capsys.readouterr().out
-    assert "cycle time" in table and "q1" in table
+    captured = capsys.readouterr()
+    assert "cycle time" in captured.out and "q1" in captured.out
+    assert captured.err == ""  # no progress bar when stderr is not a terminal
     assert main(["post", str(prog), "--machine", "biglide3", "-o", str(out), "--json",
                  "--servo-rate", "250", "--origin=-10,0,5", "--feed-override", "0.8"]) == 0
     d = json.loads(capsys.readouterr().out)
