@@ -420,3 +420,22 @@ def test_g10_l20_in_a_rotated_system() -> None:
     c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
     e = ends("G10 L2 P1 R30\nG0 X2 Y1\nG10 L20 P1 X0 Y0\nG0 X1\n")
     assert e[-1][:2] == approx((2 * c - s + c, 2 * s + c + s), abs=1e-9)
+
+
+@pytest.mark.parametrize(("units", "radius", "ok"), [
+    # LinuxCNC 2.9 lets an R arc fall short of half the chord by 0.00005 inch (0.00127 mm) in either
+    # unit system (boundaries measured once with its rs274): chord 10 mm / 1 inch
+    ("G21", "4.9988", True), ("G21", "4.9986", False), ("G20", "0.49996", True), ("G20", "0.49994", False),
+])
+def test_r_format_reach_tolerance(units: str, radius: str, ok: bool) -> None:
+    end = "10" if units == "G21" else "1"
+    text = f"{units} F10\nG2 X{end} Y0 R{radius}\n"
+    if ok:
+        assert motions(text)[-1].kind == "arc"
+    else:
+        assert error_of(text).message == "Arc radius too small to reach end point"
+
+
+def test_zero_radius_arc_threshold() -> None:
+    assert motions("G21 F10\nG2 X0.0028 Y0 I0.0014 J0\n")[-1].kind == "arc"
+    assert error_of("G21 F10\nG2 X0.0022 I0.0011 J0\n").message.startswith("Zero-radius arc: start=(X0.0000")

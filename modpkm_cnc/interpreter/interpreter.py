@@ -29,8 +29,9 @@ from modpkm_cnc.interpreter.moves import Move
 from modpkm_cnc.interpreter.parameters import Parameters
 
 INCH = 25.4
-# LinuxCNC's tolerances (program units) for R-format arcs and for centre-format radius mismatch
-_TOL_R = {False: 0.005, True: 0.0005}                      # mm, inch
+# LinuxCNC 2.9's tolerances: R-format reach and zero radius 0.00005 inch in either unit system
+# (measured with its rs274), centre-format radius mismatch per interp_tests/bad/README.arc-radius-tolerance
+_TOL_R = 0.00005 * INCH  # mm
 _TOL_ABS = {False: 2 * 0.01 * math.sqrt(2), True: 2 * 0.001 * math.sqrt(2)}
 _TOL_REL = 0.001
 _G83_RAPID_DELTA = 0.010 * INCH  # mm
@@ -1192,9 +1193,7 @@ class Interpreter:
         if "p" in words:
             if not (mode0 in (40, 100) or groups.get(13) == 640 or motion in (20, 30, 820, 860, 880, 890)
                     or 9 in (_M_GROUP.get(m) for m in block.m)):
-                raise self.word_error(block, "p", "P word with no G2 G3 G4 G10 G64 G5 G5.2 G76 G82 G86 "
-                                                  "G88 G89 or M50 M51 M52 M53 M62 M63 M64 M65 M66 or user M "
-                                                  "code to use it")
+                raise self.word_error(block, "p", _P_UNUSED)
             p = words["p"]
             if motion in (20, 30):
                 if abs(round(p) - p) > 0.001:
@@ -1280,13 +1279,9 @@ class Interpreter:
             self.path_mode = "exact_path"
         else:
             self.path_mode = "blend"
-            p = words.get("p", 0.0)
-            q = words.get("q", p if "p" in words else 0.0)
-            if "q" in words and "p" not in words:
-                raise self.word_error(block, "q", "G64 Q requires a P word")
-            if p < 0 or q < 0:
-                raise self.word_error(block, "p", "G64 P and Q must not be negative")
-            self.p_tol, self.q_tol = p * self.scale, (q * self.scale if "q" in words else 0.0)
+            # LinuxCNC takes a negative P or Q as "not given"
+            p, q = max(words.get("p", 0.0), 0.0), max(words.get("q", 0.0), 0.0)
+            self.p_tol, self.q_tol = p * self.scale, q * self.scale
             return
         self.p_tol = self.q_tol = 0.0
 
@@ -1529,7 +1524,7 @@ class Interpreter:
                block: Block) -> tuple[float, float]:
         if ex == sx and ey == sy:
             raise self.error("Current point same as end point of arc")
-        tol = _TOL_R[self.inch] * self.scale
+        tol = _TOL_R
         abs_r = abs(radius)
         mx, my = (ex + sx) / 2.0, (ey + sy) / 2.0
         half = math.hypot(mx - ex, my - ey)
@@ -1551,20 +1546,21 @@ class Interpreter:
         r1 = math.hypot(cx - sx, cy - sy) / s
         r2 = math.hypot(cx - ex, cy - ey) / s
         t_abs = _TOL_ABS[self.inch]
-        if r1 < 0.1 * t_abs * 0.01 or r2 < 0.1 * t_abs * 0.01:
-            raise self.error("Zero radius arc")
+        A, B = a1.upper(), a2.upper()
+        where = (f"start=({A}{sx / s:.4f},{B}{sy / s:.4f}) center=({A}{cx / s:.4f},{B}{cy / s:.4f}) "
+                 f"end=({A}{ex / s:.4f},{B}{ey / s:.4f}) r1={r1:.4f} r2={r2:.4f}")
+        if r1 * s < _TOL_R or r2 * s < _TOL_R:
+            raise self.error(f"Zero-radius arc: {where}")
         abs_err = abs(r1 - r2)
         rel_err = abs_err / max(r1, r2)
         if abs_err > 100 * t_abs or (abs_err > t_abs and rel_err > _TOL_REL):
-            A, B = a1.upper(), a2.upper()
-            raise self.error(
-                "Radius to end of arc differs from radius to start: "
-                f"start=({A}{sx / s:.4f},{B}{sy / s:.4f}) center=({A}{cx / s:.4f},{B}{cy / s:.4f}) "
-                f"end=({A}{ex / s:.4f},{B}{ey / s:.4f}) r1={r1:.4f} r2={r2:.4f} "
-                f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+            raise self.error(f"Radius to end of arc differs from radius to start: {where} "
+                             f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
 
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
+_P_UNUSED = ("P word with no G2 G3 G4 G10 G64 G5 G5.2 G76 G82 G86 G88 G89 or M50 M51 M52 M53 M62 M63 M64 "
+             "M65 M66 M98 or user M code to use it")
 # one pass over a raw line: (letter, number, "") per word, or ("", "", char) for anything else
 _FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))"
                           r"[ \t\r\n]*"
