@@ -200,3 +200,21 @@ def test_cli_prints_table_or_json_and_errors_without_traceback(tmp_path, capsys)
     assert not (tmp_path / "x.mcap").exists()
     with pytest.raises(SystemExit):
         main(["post", str(prog), "--machine", "biglide3", "-o", str(out), "--origin", "1,2"])
+
+
+def test_progress_bar_on_a_terminal(tmp_path, capsys, monkeypatch):
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    prog = tmp_path / "p.ngc"
+    prog.write_text(SQUARE)
+    assert main(["post", str(prog), "--machine", "biglide3", "-o", str(tmp_path / "o.mcap")]) == 0
+    shown = term.getvalue()
+    assert "\rplan" in shown and "100.0 %" in shown
+    assert shown.endswith("\r")  # the bar clears its line before the summary is printed
+    assert "cycle time" in capsys.readouterr().out
