@@ -1,0 +1,517 @@
+"""Independent replay verification of a posted MCAP file (``modpkm-cnc verify``).
+
+Only the file is read: the machine file and the program are its attachments, the options its
+``modpkm.job`` metadata. The program is re-interpreted and its tool path rebuilt with those options
+(interpreter and path stage only, never the planner); every sample's tool pose is rebuilt by forward
+kinematics of its actuator positions; velocities and accelerations are finite differences of the
+positions alone. Everything is compared with the attached machine file, which is the authority: any
+disagreement of the metadata with it fails.
+
+Units: mm, deg, s (mm/s, mm/s²); poses in the machine frame M in the order of the machine's axes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from scipy.spatial import cKDTree
+
+from modpkm_cnc.errors import KinematicsError, ModpkmError
+from modpkm_cnc.output.mcap_reader import iter_joint_batches, read_attachments, read_metadata
+from modpkm_cnc.output.mcap_writer import JOB_METADATA, JOINT_TOPIC, SUMMARY_METADATA
+
+TIP_BOUND = 1e-3      # mm: the samples must lie on the rebuilt (already blended) path up to numerics
+ANGLE_BOUND = 1e-3    # deg
+TIME_BOUND = 1e-9     # s: sample k must be at k / servo_rate
+LIMIT_SLACK = 1e-9    # relative slack on the machine limits (round-off of the differences)
+FEED_SLACK = 1e-3     # relative: the planner keeps 2e-4 below the programmed feed
+_GRID = 0.2           # mm (or deg) between the dense path points that seed the nearest-point search
+_ROTARY = ("A", "B", "C")
+
+
+# -- reading ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Recording:
+    """Everything a posted file holds: the joint stream (``t`` (n,) s, ``q``/``qd``/``qdd`` (n, nj)),
+    the per-message ``first_index``/``count``, the channel's ``joint_names`` and ``servo_rate`` (Hz),
+    the ``job`` and ``summary`` metadata, the attached machine (parsed) and program (text)."""
+
+    path: str
+    joint_names: tuple[str, ...]
+    servo_rate: float
+    first_index: np.ndarray
+    count: np.ndarray
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    job: dict
+    summary: dict
+    machine: object
+    machine_file: str
+    program_name: str
+    program: str
+
+    @property
+    def origin(self) -> np.ndarray:
+        """Program zero in M per machine axis (mm, deg), as the job recorded it."""
+        return np.asarray(self.job.get("origin", np.zeros(len(self.machine.axes))), dtype=float)
+
+
+def load(path: str | os.PathLike) -> Recording:
+    """Read a posted file; raises :class:`ModpkmError` when it is not a complete modpkm-cnc job."""
+    from modpkm_cnc.kinematics.machine import parse_machine
+
+    name = str(path)
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except (OSError, McapError, ValueError) as exc:
+        raise ModpkmError(f"{name}: not a readable MCAP file: {exc}") from exc
+    channels = [c for c in (summary.channels.values() if summary else ()) if c.topic == JOINT_TOPIC]
+    if not channels:
+        raise ModpkmError(f"{name}: no {JOINT_TOPIC} channel (not a modpkm-cnc joint stream)")
+    try:
+        names = tuple(json.loads(channels[0].metadata["joint_names"]))
+        rate = float(channels[0].metadata["servo_rate_hz"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ModpkmError(f"{name}: {JOINT_TOPIC} channel metadata unreadable: {exc}") from exc
+    batches = list(iter_joint_batches(path))
+    if not batches:
+        raise ModpkmError(f"{name}: the joint stream is empty")
+    if any(b.joint_names != names for b in batches):
+        raise ModpkmError(f"{name}: a batch names other joints than the channel {list(names)}")
+    meta = read_metadata(path)
+    if JOB_METADATA not in meta:
+        raise ModpkmError(f"{name}: no {JOB_METADATA} metadata")
+    attachments = read_attachments(path)
+    tomls = [(k, v) for k, (media, v) in attachments.items() if media == "application/toml"]
+    programs = [(k, v) for k, (media, v) in attachments.items() if media == "text/x-gcode"]
+    if len(tomls) != 1 or len(programs) != 1:
+        raise ModpkmError(f"{name}: expected one machine file and one program attached, found "
+                          f"{len(tomls)} and {len(programs)}")
+    job = meta[JOB_METADATA]
+    machine = parse_machine(tomls[0][1].decode("utf-8", errors="replace"), f"{name}:{tomls[0][0]}",
+                            Path(tomls[0][0]).stem)
+
+    def cat(key: str) -> np.ndarray:
+        return np.concatenate([getattr(b, key) for b in batches])
+
+    return Recording(
+        path=name, joint_names=names, servo_rate=rate,
+        first_index=np.array([b.first_index for b in batches]), count=np.array([len(b.t) for b in batches]),
+        t=cat("t"), q=cat("q"), qd=cat("qd"), qdd=cat("qdd"), job=job, summary=meta.get(SUMMARY_METADATA, {}),
+        machine=machine, machine_file=tomls[0][0], program_name=programs[0][0],
+        program=programs[0][1].decode("latin-1"),
+    )
+
+
+# -- the commanded path -----------------------------------------------------------------------------
+
+
+def rebuild_runs(rec: Recording) -> list:
+    """The program's runs, re-interpreted and rebuilt with the recorded options (program frame)."""
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.path import PathOptions, Run, build_path
+
+    opts = rec.job.get("options", {})
+    mach = rec.machine
+    tol = opts.get("path_tolerance")
+    otol = opts.get("orientation_tolerance")
+    options = PathOptions(path_tolerance=mach.path_tolerance if tol is None else float(tol),
+                          orientation_tolerance=mach.orientation_tolerance if otol is None else float(otol),
+                          machine=mach.name)
+    source = str(rec.job.get("program", rec.program_name))
+    moves = interpret(source, text=rec.program)
+    items = build_path(moves, axes=mach.axes, options=options, source=source)
+    return [r for r in items if isinstance(r, Run)]
+
+
+@dataclass(frozen=True)
+class Located:
+    """Nearest commanded point of each pose: ``run`` (n,) index (-1: no run), ``s`` (n,) its path
+    parameter, ``error`` (n, naxes) commanded minus actual (mm, deg)."""
+
+    run: np.ndarray
+    s: np.ndarray
+    error: np.ndarray
+
+
+class PathMap:
+    """Nearest points of the commanded path (runs in M: ``run.evaluate(s) + origin``).
+
+    Poses are compared in a weighted space where 1 deg counts as ``weight`` mm, so that rotary-only
+    pieces (tip at rest) are told apart. A k-d tree of dense path points seeds a Newton solve of the
+    nearest parameter on the run; poses left off the path after one seed try the ``k`` nearest seeds.
+    """
+
+    def __init__(self, runs: list, origin: np.ndarray, axes: tuple[str, ...], weight: float) -> None:
+        self.runs, self.origin = runs, np.asarray(origin, dtype=float)
+        self.w = np.array([weight if a in _ROTARY else 1.0 for a in axes])
+        grids = [np.union1d(np.linspace(0.0, r.length, int(np.ceil(r.length / _GRID)) + 2), r.breaks)
+                 for r in runs]
+        self._run = np.concatenate([np.full(g.size, i) for i, g in enumerate(grids)] or [np.zeros(0, int)])
+        self._s = np.concatenate(grids or [np.zeros(0)])
+        points = [(r.evaluate(g) + self.origin) * self.w for r, g in zip(runs, grids, strict=True)]
+        self._tree = cKDTree(np.concatenate(points)) if points else None
+
+    def locate(self, poses: np.ndarray, k: int = 8) -> Located:
+        n = len(poses)
+        if self._tree is None:
+            return Located(np.full(n, -1), np.zeros(n), np.full(poses.shape, np.inf))
+        _, j = self._tree.query(poses * self.w)
+        run, s, err = self._refine(self._run[j], self._s[j], poses)
+        far = np.flatnonzero(np.linalg.norm(err * self.w, axis=1) > 1e-7)
+        if far.size:
+            k = min(k, len(self._s))
+            _, jk = self._tree.query(poses[far] * self.w, k=k)
+            jk = jk.reshape(far.size, k)
+            r2, s2, e2 = self._refine(self._run[jk].ravel(), self._s[jk].ravel(),
+                                      np.repeat(poses[far], k, axis=0))
+            d2 = np.linalg.norm(e2 * self.w, axis=1).reshape(far.size, k)
+            best = np.arange(far.size) * k + d2.argmin(axis=1)
+            better = d2.min(axis=1) < np.linalg.norm(err[far] * self.w, axis=1)
+            pick, src = far[better], best[better]
+            run[pick], s[pick], err[pick] = r2[src], s2[src], e2[src]
+        return Located(run, s, err)
+
+    def candidates(self, poses: np.ndarray, k: int = 12) -> Located:
+        """The refined nearest points from each of the ``k`` nearest seeds: arrays (n, k) and (n, k, naxes).
+        Where the path passes a point more than once (a plunge and its retract), all passes show up."""
+        k = min(k, len(self._s))
+        _, jk = self._tree.query(poses * self.w, k=k)
+        jk = jk.reshape(len(poses), k)
+        run, s, err = self._refine(self._run[jk].ravel(), self._s[jk].ravel(), np.repeat(poses, k, axis=0))
+        return Located(run.reshape(-1, k), s.reshape(-1, k), err.reshape(len(poses), k, -1))
+
+    def _refine(self, run: np.ndarray, s: np.ndarray, poses: np.ndarray, steps: int = 8):
+        """Newton on |W (c(s) - x)|² per run, s clipped to the run (a grouped loop over runs)."""
+        run, s, err = run.copy(), s.astype(float).copy(), np.empty_like(poses)
+        order = np.argsort(run, kind="stable")
+        edges = np.searchsorted(run[order], np.arange(len(self.runs) + 1))
+        w = self.w
+        for i, r in enumerate(self.runs):
+            sel = order[edges[i]:edges[i + 1]]
+            if not sel.size:
+                continue
+            si, xi = s[sel], poses[sel]
+            for _ in range(steps):
+                e = (r.evaluate(si) + self.origin - xi) * w
+                d1, d2 = r.evaluate(si, 1) * w, r.evaluate(si, 2) * w
+                grad = np.einsum("ij,ij->i", e, d1)
+                hess = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", e, d2)
+                step = np.where(hess > 1e-12, grad / np.where(hess > 1e-12, hess, 1.0), 0.0)
+                si = np.clip(si - np.clip(step, -_GRID, _GRID), 0.0, r.length)
+            s[sel] = si
+            err[sel] = r.evaluate(si) + self.origin - xi
+        return run, s, err
+
+    def tip_feed(self, loc: Located, override: float) -> np.ndarray:
+        """Largest tool-tip speed (mm/s) the program allows at each located point (inf on rapids)."""
+        out = np.full(loc.run.size, np.inf)
+        order = np.argsort(loc.run, kind="stable")
+        edges = np.searchsorted(loc.run[order], np.arange(len(self.runs) + 1))
+        for i, r in enumerate(self.runs):
+            sel = order[edges[i]:edges[i + 1]]
+            if sel.size:
+                tip = np.linalg.norm(r.evaluate(loc.s[sel], 1)[:, list(r.tip_cols)], axis=1)
+                out[sel] = r.speed_limit(loc.s[sel]) * tip * override
+        return out
+
+
+def tool_poses(rec: Recording, runs: list) -> tuple[np.ndarray, Located, PathMap]:
+    """Tool poses of every sample by forward kinematics (seeded by the nearest commanded pose), and
+    where they are on the commanded path. Runs with a tool length offset (G43) use that tool."""
+    mach = rec.machine
+    weight = mach.path_tolerance / mach.orientation_tolerance
+    offsets = sorted({float(r.tool_offset[2]) for r in runs} or {0.0})
+    best_pose = best_loc = best_map = None
+    for off in offsets:
+        m = mach.with_tool_length(mach.tool_length + off) if off else mach
+        group = [r for r in runs if float(r.tool_offset[2]) == off]
+        pmap = PathMap(group, rec.origin, mach.axes, weight)
+        try:
+            poses = m.forward(rec.q, check=False)
+            loc = pmap.locate(poses)
+            seeded = m.forward(rec.q, seed=_commanded(pmap, loc, poses), check=False)
+        except KinematicsError as exc:
+            raise ModpkmError(f"{rec.path}: sample {exc.index}: forward kinematics failed: {exc}") from exc
+        loc = pmap.locate(seeded)
+        if best_loc is None:
+            best_pose, best_loc, best_map = seeded, loc, pmap
+            continue
+        closer = np.linalg.norm(loc.error * pmap.w, axis=1) < np.linalg.norm(best_loc.error * pmap.w, axis=1)
+        best_pose = np.where(closer[:, None], seeded, best_pose)
+        best_loc = Located(np.where(closer, loc.run, best_loc.run), np.where(closer, loc.s, best_loc.s),
+                           np.where(closer[:, None], loc.error, best_loc.error))
+    return best_pose, best_loc, best_map
+
+
+def _commanded(pmap: PathMap, loc: Located, poses: np.ndarray) -> np.ndarray:
+    good = np.isfinite(loc.error).all(axis=1)
+    return np.where(good[:, None], poses + np.where(good[:, None], loc.error, 0.0), poses)
+
+
+# -- checks -----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Check:
+    """One verified quantity: ``value`` against ``bound`` (``unit``); ``where`` the worst sample."""
+
+    name: str
+    value: float
+    bound: float
+    unit: str
+    ok: bool
+    where: str = ""
+    detail: str = ""
+
+
+@dataclass(frozen=True)
+class Verification:
+    """All checks of one file; ``ok`` when every one passed."""
+
+    file: str
+    samples: int
+    duration_s: float
+    checks: tuple[Check, ...] = field(default_factory=tuple)
+
+    @property
+    def ok(self) -> bool:
+        return all(c.ok for c in self.checks)
+
+    @property
+    def failed(self) -> tuple[Check, ...]:
+        return tuple(c for c in self.checks if not c.ok)
+
+    def to_dict(self) -> dict:
+        return {"file": self.file, "ok": self.ok, "samples": self.samples, "duration_s": self.duration_s,
+                "checks": [{k: _json_number(v) for k, v in asdict(c).items()} for c in self.checks]}
+
+    def table(self) -> str:
+        """Plain-text table, failed checks first."""
+        rows = [("", "check", "value", "bound", "unit", "where / detail")]
+        for c in sorted(self.checks, key=lambda c: c.ok):
+            rows.append(("FAIL" if not c.ok else "ok", c.name, _fmt(c.value), _fmt(c.bound), c.unit,
+                         "; ".join(x for x in (c.where, c.detail) if x)))
+        widths = [max(len(r[i]) for r in rows) for i in range(5)]
+        lines = ["  ".join(v.ljust(w) for v, w in zip(r[:5], widths, strict=True)) + "  " + r[5]
+                 for r in rows]
+        verdict = "PASSED" if self.ok else f"FAILED ({len(self.failed)} of {len(self.checks)} checks)"
+        head = f"{self.file}: {self.samples} samples, {self.duration_s:.3f} s: verification {verdict}"
+        return "\n".join([head, *lines])
+
+
+def _fmt(v: float) -> str:
+    if v is None or not np.isfinite(v):
+        return str(v)
+    return f"{v:.6g}"
+
+
+def _json_number(v: object) -> object:
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
+
+
+def _at(rec: Recording, k: int) -> str:
+    return f"sample {k} (t = {rec.t[k]:.4f} s)" if 0 <= k < rec.t.size else ""
+
+
+def _metadata_checks(rec: Recording) -> list[Check]:
+    """The metadata must agree with the attached machine file and with the stream itself."""
+    mach, job, summ = rec.machine, rec.job, rec.summary
+    opts = job.get("options", {})
+    problems: list[str] = []
+
+    def same(what: str, got: object, want: object) -> None:
+        ok = (np.allclose(np.asarray(got, float), np.asarray(want, float), rtol=1e-12, atol=1e-9)
+              if isinstance(want, np.ndarray) else got == want)
+        if not ok:
+            problems.append(f"{what}: {got!r} != {want!r}")
+
+    same("job machine", job.get("machine"), mach.name)
+    same("channel joint names", list(rec.joint_names), list(mach.joint_names))
+    same("job servo rate", float(opts.get("servo_rate", np.nan)), rec.servo_rate)
+    same("program attachment", rec.program_name, Path(str(job.get("program", ""))).name)
+    origin = opts.get("origin")
+    want = (0.5 * (mach.workspace_lo + mach.workspace_hi) * [a in "XYZ" for a in mach.axes] if origin is None
+            else np.array([dict(zip("XYZ", origin, strict=True)).get(a, 0.0) for a in mach.axes]))
+    try:
+        same("job origin", rec.origin, np.asarray(want, float))
+    except ValueError:
+        problems.append(f"job origin: {job.get('origin')!r} has the wrong length")
+    if not summ:
+        problems.append("no modpkm.summary metadata")
+    else:
+        same("summary machine", summ.get("machine"), mach.name)
+        same("summary samples", summ.get("samples"), int(rec.t.size))
+        same("summary servo rate", summ.get("servo_rate_hz"), rec.servo_rate)
+        acts = summ.get("actuators", [])
+        same("summary actuators", [a.get("name") for a in acts], list(mach.joint_names))
+        if len(acts) == len(mach.joint_names):
+            vl = np.array([a.get("velocity_limit", np.nan) for a in acts], float)
+            al = np.array([a.get("acceleration_limit", np.nan) for a in acts], float)
+            same("summary velocity limits", vl, np.asarray(mach.vmax, float))
+            same("summary acceleration limits", al, np.asarray(mach.amax, float))
+            peak_v = np.array([a.get("velocity", np.nan) for a in acts], float)
+            peak_a = np.array([a.get("acceleration", np.nan) for a in acts], float)
+            same("summary peak velocities", peak_v, np.abs(rec.qd).max(axis=0))
+            same("summary peak accelerations", peak_a, np.abs(rec.qdd).max(axis=0))
+        cycle = float(summ.get("cycle_time_s", np.nan))
+        end_k = int(np.ceil(cycle * rec.servo_rate - 1e-9)) + 1 if np.isfinite(cycle) else -1
+        same("summary cycle time (samples to its first tick)", end_k, int(rec.t.size))
+    return [Check("metadata agrees with the machine file and the stream", float(len(problems)), 0.0,
+                  "disagreements", not problems, "", "; ".join(problems))]
+
+
+def _time_checks(rec: Recording) -> list[Check]:
+    starts = np.concatenate([[0], np.cumsum(rec.count)[:-1]])
+    bad_batch = np.flatnonzero(rec.first_index != starts)
+    first_bad = f"message {int(bad_batch[0])}: first_index {int(rec.first_index[bad_batch[0]])}, expected " \
+        f"{int(starts[bad_batch[0]])}" if bad_batch.size else ""
+    k = np.concatenate([np.arange(f, f + c) for f, c in zip(rec.first_index, rec.count, strict=True)])
+    expected = np.arange(rec.t.size) / rec.servo_rate
+    dt_err = np.abs(rec.t - expected)
+    worst = int(np.argmax(dt_err))
+    steps = np.diff(rec.t)
+    non_monotone = int(np.count_nonzero(np.diff(k) != 1) + np.count_nonzero(steps <= 0))
+    return [
+        Check("sample indices contiguous from 0", float(bad_batch.size), 0.0, "messages", not bad_batch.size,
+              "", first_bad),
+        Check("sample times at k / servo rate", float(dt_err[worst]), TIME_BOUND, "s",
+              bool(dt_err[worst] <= TIME_BOUND), _at(rec, worst)),
+        Check("time monotone (no gaps, no repeats)", float(non_monotone), 0.0, "steps", non_monotone == 0,
+              "", f"steps between {steps.min():.6g} and {steps.max():.6g} s" if steps.size else ""),
+    ]
+
+
+def _limit_checks(rec: Recording) -> list[Check]:
+    mach = rec.machine
+    out = []
+    dt = 1.0 / rec.servo_rate
+    vel = np.diff(rec.q, axis=0) / dt
+    acc = (rec.q[2:] - 2.0 * rec.q[1:-1] + rec.q[:-2]) / dt**2
+    for j, name in enumerate(rec.joint_names):
+        for what, arr, lim, unit in (("velocity", vel, mach.vmax, "mm/s"),
+                                     ("acceleration", acc, mach.amax, "mm/s²")):
+            if arr.shape[0] == 0:
+                continue
+            i = int(np.argmax(np.abs(arr[:, j])))
+            v, bound = float(abs(arr[i, j])), float(lim[j])
+            out.append(Check(f"{name} {what} (finite differences)", v, bound, unit,
+                             v <= bound * (1 + LIMIT_SLACK) + 1e-9, _at(rec, i + (what == "acceleration"))))
+        lo, hi = mach.stroke[j]
+        below, above = lo - rec.q[:, j], rec.q[:, j] - hi
+        i = int(np.argmax(np.maximum(below, above)))
+        out.append(Check(f"{name} stroke", float(max(below[i], above[i])), 0.0, "mm outside",
+                         max(below[i], above[i]) <= 1e-9, _at(rec, i),
+                         f"range [{rec.q[:, j].min():.4f}, {rec.q[:, j].max():.4f}] in [{lo:g}, {hi:g}]"))
+    return out
+
+
+def _conditioning_checks(rec: Recording, poses: np.ndarray, chunk: int = 100_000) -> list[Check]:
+    mach = rec.machine
+    moving = np.concatenate([[True], np.any(np.diff(rec.q, axis=0) != 0, axis=1)])
+    idx = np.flatnonzero(moving)  # holds repeat the pose before them
+    parts = [mach.conditioning(poses[idx[i:i + chunk]]) for i in range(0, idx.size, chunk)]
+    psi_hi = np.concatenate([p.psi[:, 0] for p in parts])
+    psi_lo = np.concatenate([p.psi[:, -1] for p in parts])
+    kappa = np.concatenate([p.kappa for p in parts])
+    serial = np.concatenate([p.serial_margin for p in parts])
+    parallel = np.concatenate([p.parallel_margin for p in parts])
+    lo, hi = mach.psi_bounds
+
+    def worst(name: str, values: np.ndarray, bound: float, high: bool) -> Check:
+        i = int(np.nanargmax(values) if high else np.nanargmin(values))
+        v = float(values[i])
+        ok = bool(np.isfinite(v) and (v <= bound if high else v >= bound))
+        return Check(name, v, bound, "", ok, _at(rec, int(idx[i])))
+
+    return [worst("psi max", psi_hi, hi, True), worst("psi min", psi_lo, lo, False),
+            worst("kappa", kappa, mach.kappa_max, True),
+            worst("serial singularity margin", serial, mach.serial_margin_min, False),
+            worst("parallel singularity margin", parallel, mach.parallel_margin_min, False)]
+
+
+def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap) -> list[Check]:
+    mach = rec.machine
+    lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
+    rot = [i for i, a in enumerate(mach.axes) if a in _ROTARY]
+    tip = np.linalg.norm(loc.error[:, lin], axis=1)
+    i = int(np.argmax(tip))
+    out = [Check("tool tip on the commanded path", float(tip[i]), TIP_BOUND, "mm", bool(tip[i] <= TIP_BOUND),
+                 _at(rec, i), f"{len(pmap.runs)} runs rebuilt from the attached program")]
+    if rot:
+        ang = np.abs(loc.error[:, rot]).max(axis=1)
+        i = int(np.argmax(ang))
+        out.append(Check("tool orientation on the commanded path", float(ang[i]), ANGLE_BOUND, "deg",
+                         bool(ang[i] <= ANGLE_BOUND), _at(rec, i)))
+    if len(poses) > 1:
+        speed = np.linalg.norm(np.diff(poses[:, lin], axis=0), axis=1) * rec.servo_rate
+        override = float(rec.job.get("options", {}).get("feed_override", 1.0))
+        cap = pmap.tip_feed(loc, override)
+        allowed = np.maximum(cap[1:], cap[:-1])  # a feed may change at a piece boundary inside a step
+        fast = np.flatnonzero(speed > allowed * (1.0 + FEED_SLACK))
+        if fast.size:  # the nearest pass may be another one over the same points (a rapid over a feed)
+            allowed[fast] = np.maximum(_any_pass_feed(pmap, poses[fast], override),
+                                       _any_pass_feed(pmap, poses[fast + 1], override))
+        ratio = np.where(speed > 1e-6, speed / np.where(allowed > 0, allowed, 1e-300), 0.0)
+        i = int(np.argmax(ratio))
+        out.append(Check("tool-tip speed / programmed feed", float(ratio[i]), 1.0 + FEED_SLACK, "",
+                         bool(ratio[i] <= 1.0 + FEED_SLACK), _at(rec, i),
+                         f"{speed[i]:.4g} mm/s at a feed of {allowed[i] * 60:.6g} mm/min"))
+    return out
+
+
+def _any_pass_feed(pmap: PathMap, poses: np.ndarray, override: float) -> np.ndarray:
+    """Largest feed over every pass of the path through each pose (within :data:`TIP_BOUND`)."""
+    cand = pmap.candidates(poses)
+    n, k = cand.run.shape
+    flat = Located(cand.run.ravel(), cand.s.ravel(), cand.error.reshape(n * k, -1))
+    feed = pmap.tip_feed(flat, override).reshape(n, k)
+    near = np.linalg.norm(cand.error * pmap.w, axis=2) <= TIP_BOUND
+    return np.where(near, feed, 0.0).max(axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class Replayed:
+    """A recording with its rebuilt ``runs``, the FK ``poses`` (n, naxes) of every sample, where they
+    are on the commanded path (``located``) and the :class:`PathMap` that found them."""
+
+    rec: Recording
+    runs: list
+    poses: np.ndarray
+    located: Located
+    pmap: PathMap
+
+
+def replay(path: str | os.PathLike) -> Replayed:
+    """Load a posted file, rebuild its path and the tool pose of every sample."""
+    rec = load(path)
+    runs = rebuild_runs(rec)
+    poses, loc, pmap = tool_poses(rec, runs)
+    return Replayed(rec, runs, poses, loc, pmap)
+
+
+def check(rp: Replayed) -> Verification:
+    """Every check of a replayed recording."""
+    rec = rp.rec
+    checks = (_metadata_checks(rec) + _time_checks(rec) + _limit_checks(rec)
+              + _path_checks(rec, rp.poses, rp.located, rp.pmap) + _conditioning_checks(rec, rp.poses))
+    duration = float(rec.t[-1] - rec.t[0]) if rec.t.size else 0.0
+    return Verification(rec.path, int(rec.t.size), duration, tuple(checks))
+
+
+def verify(path: str | os.PathLike) -> Verification:
+    """Verify a posted file (see the module docstring); raises :class:`ModpkmError` when unreadable."""
+    return check(replay(path))
