@@ -341,8 +341,8 @@ def post(
         clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
         summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
                            origin, time.perf_counter() - started)
-        report("write", 1.0)
         writer.finish(summary.to_dict())
+    report("write", 1.0)
     return summary
 
 
