@@ -2,10 +2,12 @@
 
 Internally every length is in millimetres and every angle in degrees. ``cur`` is the position of the
 tool tip in program coordinates (the current G5x system with G92/G52 applied, as LinuxCNC's
-``current_x``); a move's ``end`` is ``cur + g5x + g92`` (the G53 frame, tool length offset not
-applied). LinuxCNC's ``rs274`` trace prints ``cur`` in program units, so
-``end = trace + G5x offset + G92 offset`` (converted to mm) and the spindle-nose position is
-``end + tool_offset``.
+``current_x``); a move's ``end`` is ``rotate(cur + g92, R) + g5x`` (the G53 frame, tool length offset
+not applied; R is the XY rotation of G10 L2 R). LinuxCNC's ``rs274`` trace prints ``cur`` in program
+units, so ``end`` is the trace position put through the same formula, and the spindle-nose position
+is ``end + tool_offset``. G43 itself does not move the machine: the tool tip's program position
+changes by the offset difference until an axis is programmed again (rs274 undoes that shift after an
+M6 on the same or a later line, see :meth:`Interpreter._execute`).
 
 The program is read line by line from the file; loops and subroutine calls seek back in it, so memory
 does not grow with the length of the program.
@@ -311,7 +313,8 @@ class Interpreter:
     # -- errors -----------------------------------------------------------------------------------
     def error(self, message: str, pos: int | None = None, col: int | None = None) -> GCodeError:
         if col is None:
-            col = column(self.raw, pos) if pos is not None else 1
+            # without a position: the start of the line's text
+            col = column(self.raw, pos) if pos is not None else len(self.raw) - len(self.raw.lstrip()) + 1
         return GCodeError(self.src.name, self.line, col, message)
 
     def word_error(self, block: Block, letter: str, message: str) -> GCodeError:
