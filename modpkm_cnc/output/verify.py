@@ -411,10 +411,10 @@ def _limit_checks(rec: Recording) -> list[Check]:
             out.append(Check(f"{name} {what} (finite differences)", v, bound, unit,
                              v <= bound * (1 + LIMIT_SLACK) + 1e-9, _at(rec, i + (what == "acceleration"))))
         lo, hi = mach.stroke[j]
-        below, above = lo - rec.q[:, j], rec.q[:, j] - hi
-        i = int(np.argmax(np.maximum(below, above)))
-        out.append(Check(f"{name} stroke", float(max(below[i], above[i])), 0.0, "mm outside",
-                         max(below[i], above[i]) <= 1e-9, _at(rec, i),
+        inside = np.minimum(rec.q[:, j] - lo, hi - rec.q[:, j])  # distance to the nearer end, mm
+        i = int(np.argmin(inside))
+        out.append(Check(f"{name} stroke margin", float(inside[i]), 0.0, "mm", bool(inside[i] >= -1e-9),
+                         _at(rec, i),
                          f"range [{rec.q[:, j].min():.4f}, {rec.q[:, j].max():.4f}] in [{lo:g}, {hi:g}]"))
     return out
 

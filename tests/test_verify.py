@@ -1,0 +1,168 @@
+"""``modpkm-cnc verify``: a real post output passes; corrupted copies of it (built with the plain mcap
+reader and writer) fail on the check that their corruption breaks; unreadable input exits 2."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from test_verify_support import posted, rewrite
+
+from modpkm_cnc.cli import main
+from modpkm_cnc.errors import ModpkmError
+from modpkm_cnc.output.verify import load, replay, verify
+
+
+def _failed(result) -> set[str]:
+    return {c.name for c in result.failed}
+
+
+def test_real_post_output_passes_every_check():
+    result = verify(posted())
+    assert result.ok, result.table()
+    names = {c.name for c in result.checks}
+    for expected in ("tool tip on the commanded path", "tool orientation on the commanded path",
+                     "tool-tip speed / programmed feed", "psi max", "kappa",
+                     "q1 acceleration (finite differences)", "q5 stroke margin",
+                     "sample indices contiguous from 0"):
+        assert expected in names
+    tip = next(c for c in result.checks if c.name == "tool tip on the commanded path")
+    assert tip.value < 1e-6  # forward kinematics puts every sample back on the rebuilt path
+
+
+def test_forward_kinematics_of_the_samples_inverts_back_to_them():
+    rp = replay(posted())
+    q = rp.rec.machine.inverse(rp.poses, check=False)
+    np.testing.assert_allclose(q, rp.rec.q, atol=1e-9)
+
+
+def test_finite_difference_limits_match_an_independent_computation():
+    rec = load(posted())
+    result = verify(posted())
+    by_name = {c.name: c for c in result.checks}
+    dt = np.diff(rec.t)
+    for j, name in enumerate(rec.joint_names):
+        v = np.abs(np.diff(rec.q[:, j]) / dt).max()
+        assert by_name[f"{name} velocity (finite differences)"].value == pytest.approx(v, rel=1e-9)
+        # the sampled derivative and the difference of positions agree up to one servo period of acceleration
+        assert v <= np.abs(rec.qd[:, j]).max() + rec.machine.amax[j] / rec.servo_rate
+
+
+def test_cli_exit_status_and_json(capsys):
+    assert main(["verify", str(posted())]) == 0
+    assert "verification PASSED" in capsys.readouterr().out
+    assert main(["verify", str(posted()), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] is True and out["samples"] == load(posted()).t.size
+    assert all(c["ok"] for c in out["checks"])
+
+
+def test_a_moved_sample_fails(tmp_path, capsys):
+    def move(s):
+        t, q, qd, qdd = s
+        q[len(t) // 2, 0] += 0.05  # mm, one actuator, one sample
+        return t, q, qd, qdd
+
+    bad = rewrite(posted(), tmp_path / "moved.mcap", stream=move)
+    failed = _failed(verify(bad))
+    assert "tool tip on the commanded path" in failed
+    assert "q1 acceleration (finite differences)" in failed
+    assert main(["verify", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "FAIL" in out and "verification FAILED" in out
+
+
+def test_a_tiny_moved_sample_still_fails_the_path(tmp_path):
+    def move(s):
+        t, q, qd, qdd = s
+        q[len(t) // 3, 3] += 0.005  # mm: far inside every limit
+        return t, q, qd, qdd
+
+    failed = _failed(verify(rewrite(posted(), tmp_path / "tiny.mcap", stream=move)))
+    assert "tool tip on the commanded path" in failed or "tool orientation on the commanded path" in failed
+
+
+def test_a_dropped_batch_fails(tmp_path):
+    bad = rewrite(posted(), tmp_path / "dropped.mcap", drop=(2,))
+    failed = _failed(verify(bad))
+    assert {"sample indices contiguous from 0", "sample times at k / servo rate",
+            "time monotone (no gaps, no repeats)"} <= failed
+    assert "metadata agrees with the machine file and the stream" in failed  # summary sample count
+
+
+def test_a_repeated_batch_fails(tmp_path):
+    def repeat(s):
+        return tuple(np.concatenate([a[:1500], a[1000:]]) for a in s)
+
+    failed = _failed(verify(rewrite(posted(), tmp_path / "repeated.mcap", stream=repeat)))
+    assert "time monotone (no gaps, no repeats)" in failed or "sample times at k / servo rate" in failed
+
+
+def test_a_limit_raised_in_the_metadata_fails(tmp_path):
+    def raise_limit(name, d):
+        if name == "modpkm.summary":
+            d["actuators"][0]["velocity_limit"] *= 2
+        return d
+
+    result = verify(rewrite(posted(), tmp_path / "limit.mcap", metadata=raise_limit))
+    assert _failed(result) == {"metadata agrees with the machine file and the stream"}
+    detail = next(c.detail for c in result.failed)
+    assert "velocity limits" in detail
+
+
+def test_a_limit_raised_in_the_attached_machine_file_fails(tmp_path):
+    def faster(name, data):
+        return data.replace(b"vmax = 1500.0", b"vmax = 3000.0", 1) if name.endswith(".toml") else data
+
+    result = verify(rewrite(posted(), tmp_path / "machine.mcap", attachment=faster))
+    assert "metadata agrees with the machine file and the stream" in _failed(result)
+
+
+def test_a_faster_clock_breaks_the_acceleration_limits(tmp_path):
+    """The same positions at twice the servo rate (consistently in every record): only the limits see it."""
+    def fast_stream(s):
+        t, q, qd, qdd = s
+        return t / 2, q, qd * 2, qdd * 4
+
+    def fast_meta(name, d):
+        if name == "modpkm.job":
+            d["options"]["servo_rate"] = 2000.0
+        else:
+            d["servo_rate_hz"] = 2000.0
+            d["cycle_time_s"] /= 2
+            for a in d["actuators"]:
+                a["velocity"] *= 2
+                a["acceleration"] *= 4
+        return d
+
+    bad = rewrite(posted(), tmp_path / "fast.mcap", stream=fast_stream, metadata=fast_meta,
+                  channel=lambda m: {**m, "servo_rate_hz": "2000.0"})
+    failed = _failed(verify(bad))
+    assert any(name.endswith("acceleration (finite differences)") for name in failed)
+    assert "tool-tip speed / programmed feed" in failed
+    assert "tool tip on the commanded path" not in failed
+
+
+def test_unreadable_input_exits_2(tmp_path, capsys):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert main(["verify", str(junk)]) == 2
+    assert main(["verify", str(tmp_path / "missing.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "modpkm-cnc: error:" in err and "Traceback" not in err
+    with pytest.raises(ModpkmError):
+        verify(junk)
+
+
+def test_a_file_without_attachments_is_unreadable(tmp_path):
+    bad = rewrite(posted(), tmp_path / "noatt.mcap", attachment=lambda name, data: data)
+    assert verify(bad).ok  # the rewriter itself keeps the file valid
+    from modpkm_cnc.output import JointStreamWriter
+
+    out = tmp_path / "bare.mcap"
+    with JointStreamWriter(out, ("q1",), 1000.0, job={"program": "p.ngc"}) as w:
+        w.write(np.zeros(3), np.zeros((3, 1)), np.zeros((3, 1)), np.zeros((3, 1)))
+        w.finish({})
+    with pytest.raises(ModpkmError, match="attached"):
+        verify(out)
