@@ -112,13 +112,15 @@ def select_points(rec: Recording, poses: np.ndarray, pmap: PathMap, tolerance: f
                   stride: float = 0.1) -> tuple[np.ndarray, float]:
     """Sample indices whose joint-space chords keep the tip within ``tolerance`` mm of the path.
 
-    Starts from every sample at rest and every ``stride`` seconds, then splits every failing segment at
-    its middle sample (all segments of a pass at once) until none fails or it spans one servo period.
+    Starts from the first and last samples, where every rest begins and ends and every ``stride``
+    seconds, then splits every failing segment at its middle sample (all segments of a pass at once)
+    until none fails or it spans one servo period.
     """
     n = rec.t.size
     step = np.any(np.diff(rec.q, axis=0) != 0, axis=1)
-    rest = np.concatenate([[True], ~step[1:] | ~step[:-1], [True]]) if n > 1 else np.ones(n, bool)
-    keep = rest.copy()
+    keep = np.zeros(n, dtype=bool)
+    keep[[0, -1]] = True
+    keep[np.flatnonzero(np.diff(step.astype(np.int8)) != 0) + 1] = True  # where a rest begins or ends
     keep[:: max(1, round(stride * rec.servo_rate))] = True
     steps = np.concatenate([[0], np.cumsum(step)])  # moving steps before each sample
     while True:
