@@ -439,3 +439,9 @@ def test_r_format_reach_tolerance(units: str, radius: str, ok: bool) -> None:
 def test_zero_radius_arc_threshold() -> None:
     assert motions("G21 F10\nG2 X0.0028 Y0 I0.0014 J0\n")[-1].kind == "arc"
     assert error_of("G21 F10\nG2 X0.0022 I0.0011 J0\n").message.startswith("Zero-radius arc: start=(X0.0000")
+
+
+def test_position_and_tool_parameters_follow_the_state() -> None:
+    # #5420.. = current program position (program units), #5400 = tool in the spindle
+    e = ends("G20 G0 X1 Y2\nT4 M6\nG0 X#5421 Y#5420 Z#5400\n")
+    assert e[-1][:3] == approx((2 * INCH, 1 * INCH, 4 * INCH))

@@ -84,7 +84,6 @@ _UNSUPPORTED_M = {19: "M19 spindle orientation", 98: "M98 subroutine call",
                   73: "M73 save and autorestore modal state"}
 _CYCLES = frozenset((730, 810, 820, 830, 850, 860, 870, 880, 890))  # LinuxCNC's is_a_cycle
 _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "a": 3, "b": 4, "c": 5}
-_LINEAR = (True, True, True, False, False, False)
 _PLANES = {170: ("XY", 0, 1, 2, "i", "j", "k"), 180: ("XZ", 2, 0, 1, "k", "i", "j"),
            190: ("YZ", 1, 2, 0, "j", "k", "i")}
 _COORD_INDEX = {540: 1, 550: 2, 560: 3, 570: 4, 580: 5, 590: 6, 591: 7, 592: 8, 593: 9}
@@ -259,6 +258,7 @@ class Interpreter:
         self.frames: list[_Frame] = [_Frame(self.main, None, "", 0)]
         self.params = Parameters()
         self.params.readonly_hook = self._named_system
+        self.params.system_hook = self._system_params
         if options.parameters:
             for k, v in options.parameters.items():
                 self.params.numbered[int(k)] = float(v)
@@ -431,7 +431,6 @@ class Interpreter:
             p[5401 + k] = self.tlo[k] / self.scale
         for k in range(6):
             p[5420 + k] = self._to_prog(k, self.cur[k])
-        p[5220] = float(self.coord_index)
 
     def _assign(self, block: Block) -> None:
         for key, value in block.assigns:

@@ -20,7 +20,7 @@ class UndefinedParameter(KeyError):
 class Parameters:
     """Parameter store with one frame of locals per subroutine call level."""
 
-    __slots__ = ("numbered", "globals", "_locals", "_local_numbered", "readonly_hook")
+    __slots__ = ("numbered", "globals", "_locals", "_local_numbered", "readonly_hook", "system_hook")
 
     def __init__(self) -> None:
         self.numbered: dict[int, float] = {}
@@ -29,11 +29,15 @@ class Parameters:
         self._local_numbered: list[dict[int, float]] = [{}]
         # Called for names starting with "_" that are not set: returns a value or None
         self.readonly_hook = None
+        # Called before reading #5400..#5429 (tool and position), which the interpreter keeps itself
+        self.system_hook = None
 
     # -- numbered ------------------------------------------------------------------------------
     def get(self, index: int) -> float:
         if index <= LOCAL_NUMBERED:
             return self._local_numbered[-1].get(index, 0.0)
+        if 5400 <= index < 5430 and self.system_hook is not None:
+            self.system_hook()
         return self.numbered.get(index, 0.0)
 
     def set(self, index: int, value: float) -> None:
