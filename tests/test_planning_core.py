@@ -15,7 +15,7 @@ from modpkm_cnc.planning.checks import piece_breaks
 from modpkm_cnc.planning.joint_path import JointPath, JointSpace
 from modpkm_cnc.planning.sampling import sample_run, state_at, verify_run
 from modpkm_cnc.planning.topp import PlanOptions
-from modpkm_cnc.planning.window import plan_run, run_gridpoints
+from modpkm_cnc.planning.window import MIN_MARGIN, plan_run, run_gridpoints
 
 
 def bang_bang(distance: float, v: float, a: float) -> float:
@@ -68,9 +68,10 @@ def test_pure_rotation_matches_bang_bang_time():
 def test_margin_is_applied_to_both_limits():
     m = FakeBiglide()
     run = straight((0, -100), (0, 100))
-    for margin in (0.0, 0.1):
+    for margin, used in ((0.1, 0.1), (0.0, MIN_MARGIN)):  # 0 is raised: limits hold only at gridpoints
         plan = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=0.5, margin=margin))
-        ref = bang_bang(200.0, m.vmax[1] * (1 - margin), m.amax[1] * (1 - margin))
+        assert plan.margin == used
+        ref = bang_bang(200.0, m.vmax[1] * (1 - used), m.amax[1] * (1 - used))
         assert plan.duration == pytest.approx(ref, rel=1e-3)
 
 

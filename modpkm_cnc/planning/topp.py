@@ -38,7 +38,7 @@ class PlanOptions:
     max_window_stages: int = 20_000
     check_step: float = 0.5       # pose check spacing before planning, mm
     check_points_per_stage: int = 2  # interior points per stage of the planner's own limit check
-    max_refinements: int = 8
+    max_refinements: int = 12     # the first 4 halve offending stages, the rest tighten limits locally
     pose_chunk: int = 100_000     # poses per kinematics call in the dense checks
 
 
@@ -122,8 +122,11 @@ class _ExactTOPPRA(TOPPRA):
         xs[0] = x_start
         self.solver_wrapper.setup_solver()
         i, tries = 0, 0
+        # The target set of each stage is widened by rounding size: x_i often sits exactly on the edge of
+        # its controllable set (the braking curve), where the stage LP is otherwise infeasible by 1 ulp.
+        K_wide = np.column_stack([K[:, 0] * (1 - 1e-9) - 1e-15, K[:, 1] * (1 + 1e-9) + 1e-15])
         while i < self._N:
-            res = self._forward_step(i, xs[i], K[i + 1])
+            res = self._forward_step(i, xs[i], K_wide[i + 1])
             if np.isnan(res[0]):
                 # The stage LP is infeasible by rounding at the edge of the controllable set: lower x_i
                 # a little (toppra lowers it by 0.1 % at once, which on a short stage means a large

@@ -161,16 +161,17 @@ class _Commit:
 class _Planner:
     """State of one windowed plan (see the module docstring)."""
 
-    KEEP = 8  # commits whose window arrays are kept for backtracking
+    KEEP = 64  # commits whose window arrays are kept for backtracking (a few MB at most)
 
     def __init__(self, space: JointSpace, opts: PlanOptions, file: str) -> None:
         self.space, self.opts, self.file = space, opts, file
         machine = space.machine
         self.vtrue = np.asarray(machine.vmax, dtype=float)
         self.atrue = np.asarray(machine.amax, dtype=float)
-        self.vplan, self.aplan = self.vtrue * (1 - opts.margin), self.atrue * (1 - opts.margin)
+        margin = effective_margin(opts)
+        self.vplan, self.aplan = self.vtrue * (1 - margin), self.atrue * (1 - margin)
         # The planner's own check keeps half of each margin for what it cannot see between its points.
-        self.target = 1 - opts.margin / 2
+        self.target = 1 - margin / 2
         self.feed_target = 1 - opts.feed_margin / 2
         self.solves = self.solved = 0
 
@@ -215,20 +216,22 @@ class _Planner:
             joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vtrue, self.atrue,
                                        self.feed_cap, opts.check_points_per_stage)
             ratios = np.maximum(joint / self.target, feed / self.feed_target)
-            bad = np.flatnonzero(ratios > 1 + 1e-9)
+            bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
                 return w, sd, sdd
             if attempt == opts.max_refinements:
                 k = bad[np.argmax(ratios[bad])]
                 raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
                            f"{(ratios[k] - 1) * 100:.3g} % (of the check bound) after {attempt} refinements")
-            if attempt < opts.max_refinements // 2:
+            if attempt < min(4, opts.max_refinements // 2):
                 w = _insert_midpoints(space, w, bad, opts.feed_override)
             else:
-                # Grid refinement converges like 1/N; past a few halvings shrink the limits locally.
-                factor = np.clip(1 / ratios[bad], 0.5, 0.99)
-                w.tight[bad] *= factor
-                w.tight[bad + 1] *= factor
+                # Grid refinement converges like 1/N; past a few halvings shrink the limits locally, on
+                # the stage and its neighbours (the optimum moves its peaks to the next stage otherwise).
+                factor = np.clip(ratios[bad] ** -2, 0.5, 0.999)
+                for shift in (-1, 0, 1, 2):
+                    k = np.clip(bad + shift, 0, w.tight.size - 1)
+                    np.minimum.at(w.tight, k, w.tight[k] * factor)
         raise AssertionError("unreachable")
 
     def plan(self, grid: np.ndarray) -> RunPlan:
@@ -266,8 +269,17 @@ class _Planner:
             raise PlanningError(str(exc), file=self.file) from exc
         opts = self.opts
         return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vplan, amax=self.aplan,
-                       margin=opts.margin, feed_override=opts.feed_override, file=self.file,
+                       margin=effective_margin(opts), feed_override=opts.feed_override, file=self.file,
                        solves=self.solves, solved_gridpoints=self.solved)
+
+
+MIN_MARGIN = 1e-3
+
+
+def effective_margin(opts: PlanOptions) -> float:
+    """The margin actually planned with: at least ``MIN_MARGIN``, since TOPP-RA holds the limits only at
+    gridpoints and the samples in between need some room (with 0 they overshoot by ~1e-5)."""
+    return max(float(opts.margin), MIN_MARGIN)
 
 
 def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str = "") -> RunPlan:
@@ -275,7 +287,8 @@ def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str 
     if grid.size < 2:
         z = np.zeros(1)
         return RunPlan(space=space, s=grid[:1].copy(), sd=z, sdd=np.zeros(0), t=z.copy(),
-                       vmax=np.asarray(space.machine.vmax) * (1 - opts.margin),
-                       amax=np.asarray(space.machine.amax) * (1 - opts.margin), margin=opts.margin,
+                       vmax=np.asarray(space.machine.vmax) * (1 - effective_margin(opts)),
+                       amax=np.asarray(space.machine.amax) * (1 - effective_margin(opts)),
+                       margin=effective_margin(opts),
                        feed_override=opts.feed_override, file=file)
     return _Planner(space, opts, file).plan(grid)
