@@ -155,13 +155,14 @@ def test_g83_peck_drilling_backs_off_by_0_010_inch() -> None:
 
 
 def test_g73_g82_g85_g89_bodies() -> None:
+    # G99 (retract to R) is LinuxCNC's default; G73 backs off 0.254 mm between pecks
     g73 = cycle_moves("G0 Z5\nG73 Z-3 R1 Q2 F100\n")
-    assert [z for _, (_, _, z) in g73] == pytest.approx([5, 5, 1, -1, -1 + 0.254, -3, 5])
-    m = run("G0 Z5\nG82 Z-3 R1 P0.5 F100\n")
+    assert [z for _, (_, _, z) in g73] == pytest.approx([5, 5, 1, -1, -1 + 0.254, -3, 1])
+    m = run("G0 Z5\nG98 G82 Z-3 R1 P0.5 F100\n")
     assert [(x.kind, x.end[2]) for x in m] == [("rapid", 5), ("rapid", 5), ("rapid", 1), ("feed", -3),
                                                ("dwell", -3), ("rapid", 5)]
     assert m[4].value == 0.5
-    g85 = run("G0 Z5\nG85 Z-3 R1 F100\n")
+    g85 = run("G0 Z5\nG98 G85 Z-3 R1 F100\n")
     assert [(x.kind, x.end[2]) for x in g85][-2:] == [("feed", -3), ("feed", 5)]
     g89 = run("G0 Z5\nG89 Z-3 R1 P2 F100\n")
     assert [x.kind for x in g89][-3:] == ["feed", "dwell", "feed"]
@@ -174,8 +175,11 @@ def test_cycle_moves_are_exact_path_and_the_mode_is_restored() -> None:
 
 
 def test_cycle_in_xz_plane_drills_along_y() -> None:
-    got = cycle_moves("G0 X0 Y5 Z0\nG18 G81 X1 Z2 Y-1 R1 F100\n")
+    # XZ plane: the cycle axis is Y; G98 returns to the initial Y (5), G99 (default) to R (1)
+    got = cycle_moves("G0 X0 Y5 Z0\nG18 G98 G81 X1 Z2 Y-1 R1 F100\n")
     assert got[-3:] == [("r", (1, 1, 2)), ("f", (1, -1, 2)), ("r", (1, 5, 2))]
+    got = cycle_moves("G0 X0 Y5 Z0\nG18 G81 X1 Z2 Y-1 R1 F100\n")
+    assert got[-3:] == [("r", (1, 1, 2)), ("f", (1, -1, 2)), ("r", (1, 1, 2))]
 
 
 @pytest.mark.parametrize(("text", "message"), [

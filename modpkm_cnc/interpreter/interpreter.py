@@ -300,7 +300,7 @@ class Interpreter:
         self.spin = 0            # +1 M3, -1 M4, 0 stopped
         self.tool = 0
         self.selected = 0
-        self.retract_r = False   # G99 (R plane) vs G98 (old Z, the default)
+        self.retract_r = True    # G99 (R plane, LinuxCNC's default) vs G98 (initial level)
         self.axes: frozenset[str] = frozenset()
         self._seen = frozenset("fijkrp")  # word letters that need no note_axes() call
         self.value = 0.0
