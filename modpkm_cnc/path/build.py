@@ -10,6 +10,7 @@ longest run, not with the program.
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -212,9 +213,9 @@ class _Builder:
         self.rapid.append(rapid)
         self.codes.append(code)
         self.L.append(L)
-        self.P0.append(p0)
-        self.D.append(dd)
-        self.arc.append((R, th0, om, a1, a2))
+        self.P0.extend(p0)
+        self.D.extend(dd)
+        self.arc.extend((R, th0, om, a1, a2))
         self.exact_path.append(mv.path_mode == "exact_path")
         self.ptol.append(mv.p_tol if mv.p_tol > 0 else self.opt.path_tolerance)
         if rapid:
@@ -270,17 +271,18 @@ class _Builder:
 
     # -- the candidate run ---------------------------------------------------------------------------
     def _reset_run(self) -> None:
-        self.lines: list[int] = []
-        self.rapid: list[bool] = []
-        self.codes: list[int] = []
-        self.L: list[float] = []
-        self.P0: list[list[float]] = []
-        self.D: list[list[float]] = []
-        self.arc: list[tuple[float, float, float, int, int]] = []
-        self.exact_path: list[bool] = []
-        self.ptol: list[float] = []
-        self.cap: list[float] = []
-        self.per_tip: list[bool] = []
+        # Compact typed buffers (8 bytes a number): a run of 10^5 moves costs ~15 MB, not ~100 MB of lists.
+        self.lines = array("q")
+        self.rapid = array("b")
+        self.codes = array("b")
+        self.L = array("d")
+        self.P0 = array("d")      # naxes per move
+        self.D = array("d")       # naxes per move
+        self.arc = array("d")     # R, th0, om, a1, a2 per move
+        self.exact_path = array("b")
+        self.ptol = array("d")
+        self.cap = array("d")
+        self.per_tip = array("b")
         self.run_offset = self.tool_offset
         self.run_feed_mode: str | None = None
 
@@ -297,17 +299,19 @@ class _Builder:
 
 def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
     """Pieces of a candidate run: classify its junctions, size and build the blends, trim, split."""
-    L = np.asarray(c.L)
-    arc = np.asarray(c.arc).reshape(-1, 5)
-    base = CircLin(np.asarray(c.P0, dtype=float), np.asarray(c.D, dtype=float), arc[:, 0], arc[:, 1],
-                   arc[:, 2], arc[:, 3].astype(int), arc[:, 4].astype(int))
-    codes = np.asarray(c.codes, dtype=np.int8)
-    lines = np.asarray(c.lines, dtype=np.int64)
-    rapid = np.asarray(c.rapid, dtype=bool)
-    cap = np.asarray(c.cap, dtype=float)
-    per_tip = np.asarray(c.per_tip, dtype=bool)
-    jn = blend.classify(base, L, codes == ROTARY, np.asarray(c.exact_path, dtype=bool),
-                        np.asarray(c.ptol, dtype=float), opt.orientation_tolerance, c.tip, c.rot,
+    n = len(c.axes)
+    L = np.frombuffer(c.L, dtype=float)
+    arc = np.frombuffer(c.arc, dtype=float).reshape(-1, 5)
+    base = CircLin(np.frombuffer(c.P0, dtype=float).reshape(-1, n),
+                   np.frombuffer(c.D, dtype=float).reshape(-1, n), arc[:, 0], arc[:, 1], arc[:, 2],
+                   arc[:, 3].astype(np.intp), arc[:, 4].astype(np.intp))
+    codes = np.frombuffer(c.codes, dtype=np.int8)
+    lines = np.frombuffer(c.lines, dtype=np.int64)
+    rapid = np.frombuffer(c.rapid, dtype=np.int8).astype(bool)
+    cap = np.frombuffer(c.cap, dtype=float)
+    per_tip = np.frombuffer(c.per_tip, dtype=np.int8).astype(bool)
+    jn = blend.classify(base, L, codes == ROTARY, np.frombuffer(c.exact_path, dtype=np.int8).astype(bool),
+                        np.frombuffer(c.ptol, dtype=float), opt.orientation_tolerance, c.tip, c.rot,
                         opt.max_blend_fraction)
     m = L.size
     isbl = jn.kind == blend.BLEND
@@ -325,33 +329,39 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
 
     stops = jn.kind == blend.STOP
     gid = np.concatenate([[0], np.cumsum(stops)])  # run index of each base piece
+    ngroups = int(gid[-1]) + 1
+    cl_all = trimmed.take(kb)
+    blend_T = 2 * jn.d[bj]
     keys = np.concatenate([2 * kb, 2 * bj + 1])
     order = np.argsort(keys, kind="stable")
-    nb = kb.size
-    is_b = np.concatenate([np.zeros(nb, bool), np.ones(bj.size, bool)])[order]
-    fam = np.concatenate([kb, np.arange(bj.size)])[order]
+    is_b = np.concatenate([np.zeros(kb.size, bool), np.ones(bj.size, bool)])[order]
     grp = np.concatenate([gid[kb], gid[bj]])[order]
-    plen = np.concatenate([Lt[kb], 2 * jn.d[bj]])[order]
+    plen = np.concatenate([Lt[kb], blend_T])[order]
     pline = np.concatenate([lines[kb], lines[bj]])[order]
     prap = np.concatenate([rapid[kb], rapid[bj] & rapid[bj + 1]])[order]
     pcode = np.concatenate([codes[kb], np.full(bj.size, BLEND, np.int8)])[order]
     pcap = np.concatenate([cap[kb], bcap])[order]
     pper = np.concatenate([per_tip[kb], bper])[order]
-    bounds = np.searchsorted(grp, np.arange(int(gid[-1]) + 2))
-    blend_T = 2 * jn.d[bj]
+    g_range = np.arange(ngroups + 1)
+    bounds = np.searchsorted(grp, g_range)
+    # Base pieces and blends of one run are contiguous in their family arrays: runs get views.
+    cl_bounds = np.searchsorted(gid[kb], g_range)
+    bl_bounds = np.searchsorted(gid[bj], g_range)
     stop_j = np.flatnonzero(stops)
     feed_mode = c.run_feed_mode or "per_minute"
-    for g in range(int(gid[-1]) + 1):
+    for g in range(ngroups):
         sl = slice(bounds[g], bounds[g + 1])
         gb = is_b[sl]
         sub = np.empty(gb.size, dtype=np.int64)
         sub[~gb] = np.arange(int((~gb).sum()))
         sub[gb] = np.arange(int(gb.sum()))
+        c0, c1 = cl_bounds[g], cl_bounds[g + 1]
+        b0, b1 = bl_bounds[g], bl_bounds[g + 1]
         yield Run(
             axes=c.axes, tool_offset=c.run_offset, feed_mode=feed_mode,
             breaks=np.concatenate([[0.0], np.cumsum(plen[sl])]), lines=pline[sl], rapid=prap[sl],
-            codes=pcode[sl], sub=sub, circlin=trimmed.take(fam[sl][~gb]), blend_coef=coef[fam[sl][gb]],
-            blend_T=blend_T[fam[sl][gb]], cap=pcap[sl], per_tip=pper[sl],
+            codes=pcode[sl], sub=sub, circlin=cl_all.slice(c0, c1), blend_coef=coef[b0:b1],
+            blend_T=blend_T[b0:b1], cap=pcap[sl], per_tip=pper[sl],
             tip_cols=tuple(int(i) for i in c.tip))
         if g < stop_j.size:
             j = stop_j[g]

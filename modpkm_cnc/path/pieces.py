@@ -50,6 +50,10 @@ class CircLin:
     def take(self, idx: np.ndarray) -> CircLin:
         return CircLin(*(getattr(self, f)[idx] for f in ("P0", "D", "R", "th0", "om", "a1", "a2")))
 
+    def slice(self, a: int, b: int) -> CircLin:
+        """Pieces a..b-1 as views."""
+        return CircLin(*(getattr(self, f)[a:b] for f in ("P0", "D", "R", "th0", "om", "a1", "a2")))
+
     def trimmed(self, start: np.ndarray) -> CircLin:
         """The same pieces re-based to start ``start`` (k,) further along (the curve is unchanged)."""
         return CircLin(circlin_eval(self, start, 0), self.D, self.R, self.th0 + self.om * start, self.om,

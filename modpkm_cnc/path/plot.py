@@ -27,7 +27,7 @@ class Drawn:
     feed: np.ndarray
     rapid: np.ndarray
     blends: np.ndarray
-    turns: list[tuple[float, np.ndarray, float]]  # (tip turning angle rad, mid pose, chord mm) per blend
+    turns: list[tuple[float, np.ndarray, float]]  # (XY turning angle rad, mid pose, XY chord mm) per blend
     stops: list[tuple[Stop, np.ndarray]]
     counts: Counter
     n_runs: int
@@ -54,7 +54,8 @@ def draw(moves: Iterable[Move], axes: tuple[str, ...], options: PathOptions, sou
     counts: Counter = Counter()
     last_end = None
     n_runs = n_pieces = 0
-    tip = [axes.index(a) for a in ("X", "Y", "Z") if a in axes]
+    # Corners are ranked as seen in the picture: by the turn of the XY projection of the tip.
+    tip = [axes.index("X"), axes.index("Y")]
     for item in build_path(moves, axes=axes, options=options, source=source):
         if isinstance(item, Stop):
             counts[item.reason] += 1
@@ -71,8 +72,9 @@ def draw(moves: Iterable[Move], axes: tuple[str, ...], options: PathOptions, sou
         if k.size:
             a, b = item.breaks[k], item.breaks[k + 1]
             t0, t1 = item.evaluate(a, 1)[:, tip], item.evaluate(b, 1)[:, tip]
-            cosang = np.einsum("ij,ij->i", t0, t1) / np.maximum(
-                np.linalg.norm(t0, axis=1) * np.linalg.norm(t1, axis=1), 1e-300)
+            nn = np.linalg.norm(t0, axis=1) * np.linalg.norm(t1, axis=1)
+            # A corner with a (nearly) vertical neighbour does not show in XY: rank it last.
+            cosang = np.where(nn > 1e-2, np.einsum("ij,ij->i", t0, t1) / np.maximum(nn, 1e-300), 1.0)
             mid = item.evaluate((a + b) / 2)
             chord = np.linalg.norm(item.evaluate(b)[:, tip] - item.evaluate(a)[:, tip], axis=1)
             turns.extend(zip(np.arccos(np.clip(cosang, -1, 1)), mid, chord, strict=True))
@@ -109,22 +111,27 @@ def plot_path(moves: list[Move], out: Path, *, axes: tuple[str, ...], options: P
     ix, iy = axes.index("X"), axes.index("Y")
     blended = draw(moves, axes, options, source)
     programmed = draw(_exact(moves), axes, options, source)
+    # The band shows the tolerance the program mostly runs under (G64 P, else the default).
+    tols = Counter(m.p_tol if m.p_tol > 0 else options.path_tolerance for m in moves
+                   if m.kind in ("feed", "arc", "rapid"))
+    P = tols.most_common(1)[0][0] if tols else options.path_tolerance
     if zoom is None:
-        zoom = _sharpest_blend(blended, options.path_tolerance, ix, iy)
+        zoom = _sharpest_blend(blended, P, ix, iy)
 
     fig, (full, near) = plt.subplots(1, 2, figsize=(15, 7.5), layout="constrained")
     c = blended.counts
     stop_text = ", ".join(f"{k} {v}" for k, v in sorted(c.items(), key=lambda kv: -kv[1]))
     full.set_title(f"{title or source}\n{blended.n_runs} runs, {blended.n_pieces} pieces, "
                    f"{len(blended.turns)} blends; stops: {stop_text}", fontsize=9)
-    _panel(full, programmed, blended, ix, iy, None, options.path_tolerance)
+    _panel(full, programmed, blended, ix, iy, None, P)
     if zoom is not None:
         x0, y0, r = zoom
         full.add_patch(plt.Rectangle((x0 - r, y0 - r), 2 * r, 2 * r, fill=False, ec="tab:green", lw=1.2))
+        origin = "G64 P of the program" if P != options.path_tolerance else "default"
         near.set_title(f"zoom at X{x0:.5g} Y{y0:.5g} (±{r:.3g} mm)\ngreen band: programmed path ± P "
-                       f"(P = {options.path_tolerance:g} mm; a G64 P in the program overrides it)",
+                       f"(P = {P:g} mm, {origin})",
                        fontsize=9)
-        _panel(near, programmed, blended, ix, iy, zoom, options.path_tolerance)
+        _panel(near, programmed, blended, ix, iy, zoom, P)
     else:
         near.set_title("no blended corner to zoom on")
         near.axis("off")
