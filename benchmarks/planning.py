@@ -39,7 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
+# Run as a script, this file's folder comes first on sys.path, where benchmarks/mcap.py would shadow the
+# mcap package: take the folder off and put the repository on.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+REPO = _HERE.parent
 sys.path.insert(0, str(REPO))
 
 from modpkm_cnc.errors import ModpkmError  # noqa: E402
