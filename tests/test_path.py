@@ -331,3 +331,34 @@ def test_build_path_streams_run_by_run():
             yield Move(2 * i + 2, "dwell", value=0.1)
     first = list(itertools.islice(build_path(endless(), axes=AX5, options=OPT), 5))
     assert [type(x).__name__ for x in first] == ["Stop", "Run", "Stop", "Run", "Stop"]
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-2, 2), st.floats(-3, 3),
+                          st.sampled_from([0, 0, 1, -1, 2]), st.sampled_from(["XY", "XZ", "YZ"])),
+                min_size=2, max_size=7))
+def test_random_lines_arcs_and_helices_stay_within_tolerance_and_are_c2(steps):
+    """Arcs with consistent centres (on the bisector of start and end, offset by k) mixed with lines."""
+    moves, pos = [], np.zeros(6)
+    axis = {"X": 0, "Y": 1, "Z": 2}
+    for i, (x, y, z, k, turns, plane) in enumerate(steps):
+        end = np.array([x, y, z, 0.0, 0.0, 0.0])
+        if turns == 0 or np.linalg.norm(end[:3] - pos[:3]) < 1e-3:
+            moves.append(feed(i + 1, *end))
+        else:
+            c1, c2 = (axis[a] for a in plane)
+            mid = (pos[[c1, c2]] + end[[c1, c2]]) / 2
+            chord = end[[c1, c2]] - pos[[c1, c2]]
+            if np.linalg.norm(chord) < 1e-3:
+                moves.append(feed(i + 1, *end))
+            else:
+                centre = mid + k * np.array([-chord[1], chord[0]])
+                moves.append(arc(i + 1, end, tuple(float(v) for v in centre), plane, turns))
+        pos = end
+    all_runs = runs(moves)
+    ref = Reference(programmed(moves), AX5, P, OT)
+    worst_tip, _ = blend_deviations(all_runs, ref, samples=120)
+    assert worst_tip <= P * (1 + 1e-3)
+    for r in all_runs:
+        check_continuity(r)
+    ends_match_program(all_runs, moves)
