@@ -165,3 +165,41 @@ def test_sampled_positions_alone_respect_the_limits(biglide5):
     np.testing.assert_allclose(q[0], m.inverse(run.evaluate(np.array([0.0])))[0], atol=1e-9)
     assert np.all(np.abs(np.diff(q, axis=0)) / h <= m.vmax * (1 + 1e-6))
     assert np.all(np.abs(np.diff(q, 2, axis=0)) / h**2 <= m.amax * (1 + 1e-4))
+
+
+def random_program(machine, seed, n=25):
+    """A random walk over the machine's declared workspace (G0 or G1, random feed and tolerance)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = np.asarray(machine.workspace_lo), np.asarray(machine.workspace_hi)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    pts = mid + np.cumsum(rng.normal(0, 0.06, size=(n, len(machine.axes))), axis=0) * half
+    pts = np.clip(pts, mid - 0.9 * half, mid + 0.9 * half)
+    kind = "rapid" if seed % 3 == 0 else "feed"
+    feed = float(rng.choice([300.0, 3000.0, 20000.0]))
+    tol = float(rng.choice([0.002, 0.05, 0.5]))
+    return moves_from(machine, pts, kind=kind, feed=feed, p_tol=tol)
+
+
+def _check_random_program(name, seed, margin, n=25):
+    m = kinematics.load_machine(name)
+    origin = np.zeros(len(m.axes))
+    for run in runs_of(m, random_program(m, seed, n)):
+        single = plan_run(run, m, origin, PlanOptions(margin=margin, window_stages=100_000))
+        windowed = plan_run(run, m, origin, PlanOptions(margin=margin, window_stages=25))
+        assert windowed.sd[0] == 0 and windowed.sd[-1] == 0
+        assert abs(windowed.duration / single.duration - 1) <= 0.005
+        for plan in (single, windowed):
+            report = verify_run(plan)  # raises on any sampled excess over the true limits or the feed
+            assert report.vel_ratio <= 1 + 1e-6 and report.acc_ratio <= 1 + 1e-6
+
+
+@pytest.mark.parametrize("name,seed,margin", [("biglide5", 1, 0.02), ("orthoglide", 2, 0.0)])
+def test_random_programs_plan_within_limits_windowed_as_single(name, seed, margin):
+    _check_random_program(name, seed, margin, n=12)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["biglide2", "biglide3", "biglide4", "biglide5", "orthoglide"])
+@pytest.mark.parametrize("seed", range(6))
+def test_random_programs_on_every_machine(name, seed):
+    _check_random_program(name, seed, (0.0, 0.02, 0.005)[seed % 3])

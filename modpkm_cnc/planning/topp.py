@@ -155,7 +155,9 @@ class _ExactTOPPRA(TOPPRA):
             if x_start > K[0, 1] * (1 + 1e-6) + 1e-12:
                 raise ToppFailure(f"start speed not controllable ({x_start:.6g} > {K[0, 1]:.6g})")
             x_start = K[0, 1]
-        xs = self.forward_pass(max(x_start, K[0, 0]))
+        if x_start < K[0, 0] - 1e-9 * (K[0, 1] + 1e-12):
+            x_start = K[0, 0]  # a real lower bound (never at rest: the caller starts at rest or commits)
+        xs = self.forward_pass(x_start)
         if np.isnan(xs).any():
             raise ToppFailure(str(ParameterizationReturnCode.ErrForwardPassFail))
         self._problem_data.return_code = ParameterizationReturnCode.Ok
