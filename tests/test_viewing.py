@@ -172,7 +172,8 @@ def test_blocking_does_not_change_the_view(tmp_path_factory, cuts):
             w.start()
             view = ViewingChannels(w, ("q1", "q2"), 1000.0, axes=("X", "Y"))
             for a, b in blocks:
-                view.write(t[a:b], q[a:b], q[a:b], q[a:b], poses=q[a:b], lines=np.arange(a, b) // 50)
+                view.write(t[a:b], q[a:b], q[a:b], q[a:b], poses=q[a:b])
+                view.gcode_lines(t[a:b], np.arange(a, b) // 50)
             w.finish()
         return [(c.topic, m.log_time, m.data) for _, c, m in make_reader(open(path, "rb")).iter_messages()]
 

@@ -83,18 +83,23 @@ def tip_positions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
 
 
 class ViewingChannels:
-    """Registers the viewing channels on an open ``mcap.writer.Writer`` and writes them.
+    """Registers the viewing channels on an open ``mcap.writer.Writer`` and writes them as a job streams.
 
     ``joint_names`` in stream order; ``servo_rate`` (Hz) of the samples given to :meth:`write`, of which
     every ``round(servo_rate / rate)``-th is kept (sample indices counted over all calls, so blocks of
-    any size give the same view). ``axes`` are the machine's pose axes (needed for poses).
+    any size give the same view). ``axes`` are the machine's pose axes; with ``machine`` the tool poses
+    of the kept samples come from its forward kinematics when :meth:`write` gets none. ``source_lines``
+    (the program's lines) give the text of the G-code line messages.
     """
 
     def __init__(self, writer: Writer, joint_names: Sequence[str], servo_rate: float, *,
-                 axes: Sequence[str] = ("X", "Y", "Z"), rate: float = VIEW_RATE, program: str = "") -> None:
-        self.writer, self.joint_names, self.axes = writer, list(joint_names), tuple(axes)
+                 axes: Sequence[str] = ("X", "Y", "Z"), machine=None, rate: float = VIEW_RATE,
+                 program: str = "", source_lines: Sequence[str] = ()) -> None:
+        self.writer, self.joint_names = writer, list(joint_names)
+        self.axes = tuple(machine.axes) if machine is not None else tuple(axes)
+        self.machine = machine
         self.step = max(1, round(servo_rate / rate))
-        self.program = program
+        self.program, self.source_lines = program, list(source_lines)
         self.samples = 0
         self._channels: dict[str, int] = {}
         schemas = foxglove_schemas()
@@ -103,15 +108,16 @@ class ViewingChannels:
             self._channels[topic] = writer.register_channel(topic, "json", sid)
         self._seq = dict.fromkeys(self._channels, 0)
         self._last_line = -1
+        self._path: list[np.ndarray] = []
 
     def _add(self, topic: str, ns: int, msg: dict) -> None:
         self.writer.add_message(self._channels[topic], ns, json.dumps(msg).encode(), ns, self._seq[topic])
         self._seq[topic] += 1
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-              poses: np.ndarray | None = None, lines: np.ndarray | None = None) -> None:
+              poses: np.ndarray | None = None) -> None:
         """Consecutive samples (as given to the joint stream): ``t`` (n,) s, ``q``/``qd``/``qdd`` (n, nj)
-        mm, mm/s, mm/s²; optional tool ``poses`` (n, naxes) mm/deg in M and G-code ``lines`` (n,)."""
+        mm, mm/s, mm/s²; optional tool ``poses`` (n, naxes) mm/deg in M."""
         k = self.samples + np.arange(len(t))
         keep = np.flatnonzero(k % self.step == 0)
         self.samples += len(t)
@@ -125,8 +131,8 @@ class ViewingChannels:
             self._add(JOINT_STATES_TOPIC, stamp, {"timestamp": _time(stamp), "joints": joints})
         if poses is not None:
             self._poses(ns, np.asarray(poses)[keep])
-        if lines is not None:
-            self._lines(ns, np.asarray(lines)[keep])
+        elif self.machine is not None:
+            self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False))
 
     def _poses(self, ns: list[int], poses: np.ndarray) -> None:
         xyz, quat = tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)
@@ -139,15 +145,17 @@ class ViewingChannels:
                                         "child_frame_id": TOOL_FRAME, "translation": position,
                                         "rotation": rotation})
 
-    def _lines(self, ns: list[int], lines: np.ndarray) -> None:
-        change = np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0)
-        for i in change:
-            self.gcode_line(ns[i] * 1e-9, int(lines[i]))
+    def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
+        """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
+        changes (also across calls)."""
+        lines = np.asarray(lines, dtype=int)
+        if lines.size == 0:
+            return
+        for i in np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0):
+            line = int(lines[i])
+            text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
+            self.log(float(t[i]), text or f"line {line}", name="gcode", line=line)
         self._last_line = int(lines[-1])
-
-    def gcode_line(self, t: float, line: int, text: str = "") -> None:
-        """The program reaches source ``line`` at ``t`` (s)."""
-        self.log(t, text or f"line {line}", name="gcode", line=line)
 
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
@@ -155,6 +163,17 @@ class ViewingChannels:
         self._add(LOG_TOPIC, stamp, {"timestamp": _time(stamp), "level": LOG_LEVELS[level],
                                      "message": message, "name": name, "file": self.program,
                                      "line": int(line)})
+
+    def add_path(self, poses: np.ndarray) -> None:
+        """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
+        self._path.append(np.asarray(poses, dtype=float))
+
+    def finish(self, t_end: float) -> None:
+        """Draw the collected path (if any) and log the end of the job at ``t_end`` (s)."""
+        if self._path:
+            self.path(np.concatenate(self._path))
+            self._path = []
+        self.log(t_end, "job end")
 
     def path(self, poses: np.ndarray, *, t: float = 0.0, max_points: int = 200_000) -> None:
         """The tool path through ``poses`` (n, naxes) mm in M as one line strip (thinned evenly to
@@ -178,21 +197,25 @@ class ViewingChannels:
 
 def write_viewing(writer: Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
                   *, poses: np.ndarray | None = None, lines: np.ndarray | None = None,
-                  path: np.ndarray | None = None, program: str = "", servo_rate: float | None = None,
-                  rate: float = VIEW_RATE) -> ViewingChannels:
-    """Every viewing channel of a whole job at once (``t`` (n,) s; ``q``... (n, nj); ``poses`` (n, naxes)
-    mm/deg in M, by forward kinematics of ``q`` when None; ``path`` the commanded poses to draw, the
-    decimated tool poses when None). Returns the channels (for further :meth:`ViewingChannels.log`)."""
+                  path: np.ndarray | None = None, program: str = "", source_lines: Sequence[str] = (),
+                  servo_rate: float | None = None, rate: float = VIEW_RATE) -> ViewingChannels:
+    """Every viewing channel of a whole job at once on a raw ``Writer``: ``t`` (n,) s; ``q``, ``qd``,
+    ``qdd`` (n, nj); ``poses`` (n, naxes) mm/deg in M (forward kinematics of ``q`` when None);
+    ``lines`` (n,) the G-code line of each sample; ``path`` the commanded poses to draw (the decimated
+    tool poses when None)."""
     if servo_rate is None:
         servo_rate = 1.0 / float(np.median(np.diff(t))) if len(t) > 1 else VIEW_RATE
-    view = ViewingChannels(writer, machine.joint_names, servo_rate, axes=machine.axes, rate=rate,
-                           program=program)
+    view = ViewingChannels(writer, machine.joint_names, servo_rate, machine=machine, rate=rate,
+                           program=program, source_lines=source_lines)
     if poses is None:
         poses = machine.forward(q, check=False)
-    view.path(poses[::view.step] if path is None else path)
-    view.log(float(t[0]) if len(t) else 0.0, f"job start: {program}")
-    view.write(t, q, qd, qdd, poses=poses, lines=lines)
-    view.log(float(t[-1]) if len(t) else 0.0, "job end")
+    t0, t1 = (float(t[0]), float(t[-1])) if len(t) else (0.0, 0.0)
+    view.log(t0, f"job start: {program} on {machine.name}")
+    view.write(t, q, qd, qdd, poses=poses)
+    if lines is not None:
+        view.gcode_lines(t, lines)
+    view.add_path(poses[::view.step] if path is None else path)
+    view.finish(t1)
     return view
 
 
@@ -206,40 +229,21 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
     rp = replay(src)
     rec = rp.rec
     lines = np.zeros(rec.t.size, dtype=int)
-    ok = rp.located.run >= 0
     for i, run in enumerate(rp.runs):
-        sel = ok & (rp.located.run == i)
+        sel = rp.located.run == i
         lines[sel] = run.line_at(rp.located.s[sel])
-    commanded = np.concatenate([r.evaluate(np.linspace(0.0, r.length, int(r.length / 0.5) + 2)) + rec.origin
-                                for r in rp.runs]) if rp.runs else rp.poses
-    source = rec.program.splitlines()
+    commanded = [r.evaluate(np.linspace(0.0, r.length, int(r.length / 0.5) + 2)) + rec.origin
+                 for r in rp.runs]  # every 0.5 mm
     try:
         with open(src, "rb") as f_in, atomic_write(dst, "wb") as f_out:
             reader = make_reader(f_in)
             header = reader.get_header()
             writer = Writer(f_out)
             writer.start(profile=header.profile, library=header.library)
-            schemas: dict[int, int] = {}
-            channels: dict[int, int] = {}
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                if schema is not None and schema.id not in schemas:
-                    schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
-                if channel.id not in channels:
-                    channels[channel.id] = writer.register_channel(
-                        channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0),
-                        metadata=dict(channel.metadata))
-                writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
-                                   message.sequence)
-            view = ViewingChannels(writer, rec.joint_names, rec.servo_rate, axes=rec.machine.axes, rate=rate,
-                                   program=rec.program_name)
-            view.path(commanded)
-            view.log(0.0, f"job start: {rec.program_name} on {rec.machine.name}")
-            view.write(rec.t, rec.q, rec.qd, rec.qdd, poses=rp.poses)
-            change = np.flatnonzero(np.diff(lines, prepend=-1) != 0)
-            for k in change:
-                text = source[lines[k] - 1].strip() if 0 < lines[k] <= len(source) else ""
-                view.gcode_line(float(rec.t[k]), int(lines[k]), text)
-            view.log(float(rec.t[-1]), "job end")
+            _copy_messages(reader, writer)
+            write_viewing(writer, rec.machine, rec.t, rec.q, rec.qd, rec.qdd, poses=rp.poses, lines=lines,
+                          path=np.concatenate(commanded) if commanded else None, program=rec.program_name,
+                          source_lines=rec.program.splitlines(), servo_rate=rec.servo_rate, rate=rate)
             for m in reader.iter_metadata():
                 writer.add_metadata(m.name, dict(m.metadata))
             for att in reader.iter_attachments():
@@ -248,6 +252,21 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
     except (McapError, ValueError) as exc:
         raise ModpkmError(f"{src}: cannot copy: {exc}") from exc
     return Path(dst)
+
+
+def _copy_messages(reader, writer: Writer) -> None:
+    """Every schema, channel and message of ``reader`` into ``writer`` (ids remapped)."""
+    schemas: dict[int, int] = {}
+    channels: dict[int, int] = {}
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        if schema is not None and schema.id not in schemas:
+            schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        if channel.id not in channels:
+            channels[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, schemas.get(channel.schema_id, 0),
+                metadata=dict(channel.metadata))
+        writer.add_message(channels[channel.id], message.log_time, message.data, message.publish_time,
+                           message.sequence)
 
 
 # The official JSON Schemas of foxglove.JointStates, PoseInFrame, FrameTransform, SceneUpdate and Log
