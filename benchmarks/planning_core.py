@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# Run from the repository root, not from benchmarks/ (whose other scripts would shadow packages).
+sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 from modpkm_cnc.interpreter.moves import Move  # noqa: E402
 from modpkm_cnc.kinematics import load_machine  # noqa: E402
@@ -60,6 +61,7 @@ def main() -> int:
     opts = PlanOptions(window_stages=args.window)
     t_plan = t_sample = 0.0
     samples = gridpoints = solved = 0
+    t_topp = 0.0
     cycle = 0.0
     report = new_report(machine)
     for run in runs:
@@ -72,13 +74,14 @@ def main() -> int:
         t_plan += t1 - t0
         gridpoints += plan.gridpoints
         solved += plan.solved_gridpoints
+        t_topp += plan.topp_seconds
         cycle += plan.duration
     total = t_plan + t_sample
     print(f"machine {args.machine}: {args.lines} lines, {len(runs)} runs, path {t_path:.2f} s (not counted)")
     print(f"cycle time {cycle:.3f} s, {gridpoints} gridpoints ({gridpoints / args.lines:.2f} per line), "
           f"{solved} solved with windows/refinements ({solved / gridpoints:.2f}x)")
     print(f"plan   {t_plan:.3f} s = {t_plan / solved * 1e6:.1f} µs per solved gridpoint "
-          f"(checks, kinematics and windows included)")
+          f"(checks, kinematics and windows included); toppra alone {t_topp / solved * 1e6:.1f} µs")
     print(f"sample {t_sample:.3f} s for {samples} samples = {samples / t_sample:,.0f} samples/s "
           f"(post-checked)")
     print(f"plan + sample: {args.lines / total:,.0f} lines/s; peaks: velocity {report.vel_ratio:.4f}, "

@@ -63,6 +63,7 @@ class RunPlan:
     file: str = ""
     solves: int = 0    # toppra solves, re-solves included
     solved_gridpoints: int = 0
+    topp_seconds: float = 0.0  # wall time inside toppra (both passes), for benchmarks
 
     @property
     def duration(self) -> float:

@@ -9,6 +9,7 @@ Units: mm of path, s, mm/s, mm/s² (joint units per s, s²).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -174,6 +175,7 @@ class _Planner:
         self.target = 1 - margin / 2
         self.feed_target = 1 - opts.feed_margin / 2
         self.solves = self.solved = 0
+        self.topp_seconds = 0.0
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -203,6 +205,7 @@ class _Planner:
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             xcap = speed_caps(w.dq, self.vplan * tight, w.feed * (1 - opts.feed_margin) * w.tight)
+            started = time.perf_counter()
             try:
                 sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, self.vplan * tight, self.aplan * tight,
                                        xcap, sd0)
@@ -211,6 +214,7 @@ class _Planner:
                     raise _StartUncontrollable from exc
                 raise fail(space.run, self.file, w.s[0],
                            f"TOPP-RA failed on this stretch: {exc.code}") from exc
+            self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
             joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vtrue, self.atrue,
@@ -270,7 +274,7 @@ class _Planner:
         opts = self.opts
         return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vplan, amax=self.aplan,
                        margin=effective_margin(opts), feed_override=opts.feed_override, file=self.file,
-                       solves=self.solves, solved_gridpoints=self.solved)
+                       solves=self.solves, solved_gridpoints=self.solved, topp_seconds=self.topp_seconds)
 
 
 MIN_MARGIN = 1e-3
