@@ -126,7 +126,7 @@ class _Builder:
         self.tool_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.feed_mode = "per_minute"
         self.spindle = 0.0
-        self.pending: Stop | None = Stop(0, "start")
+        self.pending: Stop | None = Stop(0, "start", 0.0, ("start",))
         self.out: list[Run | Stop] = []
         self._reset_run()
 
@@ -150,7 +150,7 @@ class _Builder:
                 yield from self.out
                 self.out.clear()
         self._flush()
-        self._emit_stop(Stop(last_line, "end"))
+        self._emit_stop(Stop(last_line, "end", 0.0, ("end",)))
         yield from self.out
         self.out.clear()
         yield self.pending

@@ -27,7 +27,8 @@ class Drawn:
     feed: np.ndarray
     rapid: np.ndarray
     blends: np.ndarray
-    turns: list[tuple[float, np.ndarray, float]]  # (XY turning angle rad, mid pose, XY chord mm) per blend
+    turns: list[tuple[float, np.ndarray, float, int]]  # (XY turn rad, mid pose, XY chord mm, blend index)
+    profiles: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # per blend: s - s_corner, blended, programmed
     stops: list[tuple[Stop, np.ndarray]]
     counts: Counter
     n_runs: int
@@ -50,7 +51,7 @@ def sample_run(run: Run, which: np.ndarray) -> np.ndarray:
 
 
 def draw(moves: Iterable[Move], axes: tuple[str, ...], options: PathOptions, source: str) -> Drawn:
-    feed, rapid, blends, turns, stops = [], [], [], [], []
+    feed, rapid, blends, turns, stops, profiles = [], [], [], [], [], []
     counts: Counter = Counter()
     last_end = None
     n_runs = n_pieces = 0
@@ -77,12 +78,33 @@ def draw(moves: Iterable[Move], axes: tuple[str, ...], options: PathOptions, sou
             cosang = np.where(nn > 1e-2, np.einsum("ij,ij->i", t0, t1) / np.maximum(nn, 1e-300), 1.0)
             mid = item.evaluate((a + b) / 2)
             chord = np.linalg.norm(item.evaluate(b)[:, tip] - item.evaluate(a)[:, tip], axis=1)
-            turns.extend(zip(np.arccos(np.clip(cosang, -1, 1)), mid, chord, strict=True))
+            first = len(profiles)
+            turns.extend(zip(np.arccos(np.clip(cosang, -1, 1)), mid, chord, range(first, first + k.size),
+                             strict=True))
+            profiles.extend(_profiles(item, a, b))
         last_end = item.evaluate(np.array([item.length]))[0]
 
     def cat(xs: list[np.ndarray]) -> np.ndarray:
         return np.concatenate(xs) if xs else np.empty((0, len(axes)))
-    return Drawn(cat(feed), cat(rapid), cat(blends), turns, stops, counts, n_runs, n_pieces)
+    return Drawn(cat(feed), cat(rapid), cat(blends), turns, profiles, stops, counts, n_runs, n_pieces)
+
+
+def _profiles(run: Run, a: np.ndarray, b: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Rotary axes around each blend [a, b]: blended, and programmed (linear on each straight neighbour,
+    continued from the blend ends to the corner at the middle), against s minus the corner's s."""
+    rot = [i for i, ax in enumerate(run.axes) if ax not in "XYZ"]
+    out = []
+    for lo, hi in zip(a, b, strict=True):
+        w = hi - lo
+        s = np.linspace(max(lo - w, 0.0), min(hi + w, run.length), 121)
+        X = run.evaluate(s)[:, rot]
+        mid = (lo + hi) / 2
+        p0, d0 = run.evaluate(np.array([lo]))[0, rot], run.evaluate(np.array([lo]), 1)[0, rot]
+        p1, d1 = run.evaluate(np.array([hi]))[0, rot], run.evaluate(np.array([hi]), 1)[0, rot]
+        prog = np.where((s < mid)[:, None], p0 + (s - lo)[:, None] * d0, p1 + (s - hi)[:, None] * d1)
+        prog = np.where(((s < lo) | (s > hi))[:, None], X, prog)
+        out.append((s - mid, X, prog))
+    return out
 
 
 def _exact(moves: list[Move]) -> list[Move]:
@@ -91,12 +113,12 @@ def _exact(moves: list[Move]) -> list[Move]:
             else m for m in moves]
 
 
-def _sharpest_blend(d: Drawn, P: float, ix: int, iy: int) -> tuple[float, float, float] | None:
-    """Zoom window on the blend turning the tip the most (the most telling corner)."""
+def _sharpest_blend(d: Drawn, P: float, ix: int, iy: int) -> tuple[tuple[float, float, float], int] | None:
+    """Zoom window on the blend turning the tip the most (the most telling corner), and its index."""
     if not d.turns:
         return None
-    _, mid, chord = max(d.turns, key=lambda t: t[0])
-    return float(mid[ix]), float(mid[iy]), float(max(1.2 * chord, 8 * P))
+    _, mid, chord, k = max(d.turns, key=lambda t: t[0])
+    return (float(mid[ix]), float(mid[iy]), float(max(1.2 * chord, 8 * P))), k
 
 
 def plot_path(moves: list[Move], out: Path, *, axes: tuple[str, ...], options: PathOptions,
@@ -115,10 +137,23 @@ def plot_path(moves: list[Move], out: Path, *, axes: tuple[str, ...], options: P
     tols = Counter(m.p_tol if m.p_tol > 0 else options.path_tolerance for m in moves
                    if m.kind in ("feed", "arc", "rapid"))
     P = tols.most_common(1)[0][0] if tols else options.path_tolerance
+    blend_k = None
     if zoom is None:
-        zoom = _sharpest_blend(blended, P, ix, iy)
+        found = _sharpest_blend(blended, P, ix, iy)
+        if found is not None:
+            zoom, blend_k = found
+    elif blended.turns:
+        # The blend nearest the requested window centre gets the orientation strip.
+        blend_k = min(blended.turns, key=lambda t: np.hypot(t[1][ix] - zoom[0], t[1][iy] - zoom[1]))[3]
+    profile = blended.profiles[blend_k] if blend_k is not None else None
+    show_rot = profile is not None and profile[1].size and np.ptp(profile[1], axis=0).max() > 1e-9
 
-    fig, (full, near) = plt.subplots(1, 2, figsize=(15, 7.5), layout="constrained")
+    fig = plt.figure(figsize=(15, 9.5 if show_rot else 7.5), layout="constrained")
+    grid = fig.add_gridspec(2 if show_rot else 1, 2, height_ratios=[3, 1] if show_rot else [1])
+    full, near = fig.add_subplot(grid[:, 0]), fig.add_subplot(grid[0, 1])
+    if show_rot:
+        _orientation(fig.add_subplot(grid[1, 1]), profile, [a for a in axes if a not in "XYZ"],
+                     options.orientation_tolerance)
     c = blended.counts
     stop_text = ", ".join(f"{k} {v}" for k, v in sorted(c.items(), key=lambda kv: -kv[1]))
     full.set_title(f"{title or source}\n{blended.n_runs} runs, {blended.n_pieces} pieces, "
@@ -141,6 +176,23 @@ def plot_path(moves: list[Move], out: Path, *, axes: tuple[str, ...], options: P
     plt.close(fig)
     return {"runs": blended.n_runs, "pieces": blended.n_pieces, "blends": len(blended.turns),
             "stops": dict(blended.counts), "zoom": zoom}
+
+
+def _orientation(ax, profile, names: list[str], otol: float) -> None:
+    """Rotary axes through the zoomed corner: blended vs programmed (at the same path parameter)."""
+    s, X, prog = profile
+    for i, name in enumerate(names):
+        if np.ptp(X[:, i]) <= 1e-9 and np.ptp(prog[:, i]) <= 1e-9:
+            continue
+        (line,) = ax.plot(s, X[:, i], lw=1.5, label=f"{name} tool path")
+        ax.plot(s, prog[:, i], color=line.get_color(), lw=0.8, ls="--", label=f"{name} programmed")
+    dev = np.linalg.norm(X - prog, axis=1).max()
+    ax.set_title(f"rotary axes through the zoomed corner: largest deviation {dev:.3g} deg "
+                 f"(tolerance {otol:g} deg)", fontsize=9)
+    ax.set_xlabel("path parameter from the corner (mm of tip travel)")
+    ax.set_ylabel("deg")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    ax.legend(fontsize=7, loc="best")
 
 
 def _panel(ax, programmed: Drawn, blended: Drawn, ix: int, iy: int,
