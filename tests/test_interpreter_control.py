@@ -162,8 +162,8 @@ def test_g73_g82_g85_g89_bodies() -> None:
     assert [(x.kind, x.end[2]) for x in m] == [("rapid", 5), ("rapid", 5), ("rapid", 1), ("feed", -3),
                                                ("dwell", -3), ("rapid", 5)]
     assert m[4].value == 0.5
-    g85 = run("G0 Z5\nG98 G85 Z-3 R1 F100\n")
-    assert [(x.kind, x.end[2]) for x in g85][-2:] == [("feed", -3), ("feed", 5)]
+    g85 = run("G0 Z5\nG98 G85 Z-3 R1 F100\n")  # feeds out to R, then rapid to the initial level
+    assert [(x.kind, x.end[2]) for x in g85][-3:] == [("feed", -3), ("feed", 1), ("rapid", 5)]
     g89 = run("G0 Z5\nG89 Z-3 R1 P2 F100\n")
     assert [x.kind for x in g89][-3:] == ["feed", "dwell", "feed"]
 

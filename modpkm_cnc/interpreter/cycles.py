@@ -173,8 +173,10 @@ def _body(it: Interpreter, motion: int, ia: int, ib: int, ic: int, aa: float, bb
         feed(bottom)
         rapid(clear)
     elif motion == 850:
+        # LinuxCNC 2.9 (as its rs274 shows): feed out to R, then rapid to the clearance level
         feed(bottom)
-        feed(clear)
+        feed(r)
+        rapid(clear)
     elif motion == 860:
         feed(bottom)
         it.emit("dwell", value=p)

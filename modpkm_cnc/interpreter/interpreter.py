@@ -20,7 +20,7 @@ import math
 import os
 import re
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from modpkm_cnc.errors import GCodeError
@@ -1104,6 +1104,8 @@ class Interpreter:
             for k in range(3):
                 self.cur[k] += self.tlo_shift[k]
                 self.tlo_shift[k] = 0.0
+            end = self._end()
+            self.out[:] = [replace(m, end=end) if m.kind == "tool_offset" else m for m in self.out]
         if 4 in mgroups:
             self._stop(mgroups[4])
 
