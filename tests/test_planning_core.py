@@ -248,3 +248,61 @@ def test_joint_path_is_a_toppra_geometric_path_with_scaled_derivatives():
     np.testing.assert_allclose(path(x, 1), (path(x + h) - path(x - h)) / (2 * h), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(path(x, 2), (path(x + h, 1) - path(x - h, 1)) / (2 * h), rtol=1e-4,
                                atol=1e-4)
+
+
+class _Wrapped:
+    """A fake machine whose ``check`` reports errors like the real one: reach over the whole batch first."""
+
+    def __init__(self, base, errors):
+        self.base, self.errors = base, errors  # errors: list of (predicate on poses -> bool array, factory)
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def check(self, poses):
+        for predicate, make in self.errors:
+            hit = np.flatnonzero(predicate(poses))
+            if hit.size:
+                raise make(int(hit[0]))
+
+
+def test_conditioning_error_is_reported_with_index_value_and_bound():
+    from modpkm_cnc.errors import ConditioningError
+
+    run = FakeRun([("line", (0, 0), (0, 50), 50.0, 31), ("line", (0, 50), (0, 120), 50.0, 32)])
+    m = _Wrapped(FakeBiglide(), [(lambda p: p[:, 1] > 100.0, lambda k: ConditioningError(
+        f"pose {k}: kappa 3.4 > 3", index=k, what="kappa", value=3.4, bound=3.0))])
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, m, ORIGIN2, file="k.ngc")
+    msg = str(err.value)
+    assert err.value.line == 32 and "kappa = 3.4" in msg and "bound 3" in msg
+    assert "s = 100.5" in msg or "s = 100.0" in msg  # the first dense pose past y = 100 (0.5 mm spacing)
+
+
+def test_the_earliest_violation_wins_even_if_check_reports_reach_first():
+    from modpkm_cnc.errors import ReachError, StrokeError
+
+    run = FakeRun([("line", (0, 0), (0, 50), 50.0, 41), ("line", (0, 50), (0, 120), 50.0, 42)])
+    m = _Wrapped(FakeBiglide(), [
+        (lambda p: p[:, 1] > 110.0, lambda k: ReachError("reach", index=k, what="leg q1", value=1, bound=0)),
+        (lambda p: p[:, 1] > 20.0,
+         lambda k: StrokeError("stroke", index=k, what="q2", value=470.5, bound=470)),
+    ])
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, m, ORIGIN2, file="e.ngc")
+    assert err.value.line == 41 and "StrokeError" in str(err.value)
+
+
+def test_tight_blend_on_a_long_run_is_not_mistaken_for_a_corner():
+    from modpkm_cnc.planning.checks import check_corners
+
+    # a quarter circle of radius 0.01 mm between two long lines: tangent continuous, curvature 100 /mm
+    r = 0.01
+    run = FakeRun([("line", (-150, -100), (-150, 100 - r), np.inf, 1),
+                   ("arc", (-150 + r, 100 - r), r, np.pi, -np.pi / 2, np.inf, 2),
+                   ("line", (-150 + r, 100), (150, 100), np.inf, 3)])
+    check_corners(JointSpace(run, FakeBiglide(), ORIGIN2), "b.ngc")
+    corner = FakeRun([("line", (-150, -100), (-150, 100), np.inf, 1), ("line", (-150, 100), (150, 100),
+                                                                       np.inf, 2)])
+    with pytest.raises(PlanningError):
+        check_corners(JointSpace(corner, FakeBiglide(), ORIGIN2), "b.ngc")

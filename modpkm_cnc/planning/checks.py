@@ -87,10 +87,14 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
     TOPP-RA crosses an unblended corner at full speed (an infinite acceleration), so a run must not
     contain one: the tool path stage blends corners or ends the run there.
     """
-    b = piece_breaks(space.run)[1:-1]
+    edges = piece_breaks(space.run)
+    b = edges[1:-1]
     if b.size == 0:
         return
-    eps = 1e-7 * max(space.length, 1.0)
+    # Step off each break by a tiny fraction of its shorter neighbour: a tight blend turns fast, so an
+    # absolute step could itself look like a corner; never below the float resolution of s.
+    pieces = np.diff(edges)
+    eps = np.maximum(1e-6 * np.minimum(pieces[:-1], pieces[1:]), 64 * np.spacing(max(space.length, 1.0)))
     _, before, _ = space.derivatives(b - eps)
     _, after, _ = space.derivatives(b + eps)
     scale = np.maximum(np.abs(before).max(axis=1), np.abs(after).max(axis=1))
