@@ -1,7 +1,8 @@
 """CLI of the output stage: ``verify``, ``export``, ``plot`` and ``view`` of a posted MCAP file.
 
-Exit status: 0 when done (``verify``: every check passed), 1 when ``verify`` found a violation,
-2 (through the dispatcher) for unreadable input or any other :class:`ModpkmError`.
+Exit status: 0 when done (``verify``: every check passed), 1 when ``verify`` found a violation (or
+``export --gcode`` could not keep the tolerance: the stream jumps between two samples), 2 (through the
+dispatcher) for unreadable input or any other :class:`ModpkmError`.
 """
 
 from __future__ import annotations
@@ -65,6 +66,10 @@ def _export(args: argparse.Namespace) -> int:
     if prog is not None:
         print(f"wrote {args.gcode}: {prog.keep.size} points, worst tip deviation {prog.deviation:.4g} mm "
               f"(tolerance {prog.tolerance:g} mm)")
+        if prog.deviation > prog.tolerance:  # only where the stream itself jumps between two samples
+            print(f"modpkm-cnc: warning: {args.gcode} leaves the path by {prog.deviation:.4g} mm; run "
+                  f"modpkm-cnc verify {args.file}", file=sys.stderr)
+            return 1
     return 0
 
 

@@ -146,7 +146,10 @@ class Located:
 
 
 class PathMap:
-    """Nearest points of the commanded path (runs in M: ``run.evaluate(s) + origin``).
+    """Nearest points of the commanded path: run i at s is ``run.evaluate(s) + origin`` with the tip
+    of the machine file's tool, i.e. moved by the run's tool length offset ``off`` (G43, along the tool
+    axis u from the tip towards P) to ``+ off·u``: the forward kinematics of the machine file's tool
+    then compares with every run.
 
     Poses are compared in a weighted space where 1 deg counts as ``weight`` mm, so that rotary-only
     pieces (tip at rest) are told apart. A k-d tree of dense path points seeds a Newton solve of the
@@ -154,14 +157,28 @@ class PathMap:
     """
 
     def __init__(self, runs: list, origin: np.ndarray, axes: tuple[str, ...], weight: float) -> None:
-        self.runs, self.origin = runs, np.asarray(origin, dtype=float)
+        self.runs, self.origin, self.axes = runs, np.asarray(origin, dtype=float), tuple(axes)
         self.w = np.array([weight if a in _ROTARY else 1.0 for a in axes])
+        self.offsets = np.array([float(r.tool_offset[2]) for r in runs])
         grids = [np.union1d(np.linspace(0.0, r.length, int(np.ceil(r.length / _GRID)) + 2), r.breaks)
                  for r in runs]
         self._run = np.concatenate([np.full(g.size, i) for i, g in enumerate(grids)] or [np.zeros(0, int)])
         self._s = np.concatenate(grids or [np.zeros(0)])
-        points = [(r.evaluate(g) + self.origin) * self.w for r, g in zip(runs, grids, strict=True)]
+        points = [self.pose(i, g) * self.w for i, g in enumerate(grids)]
         self._tree = cKDTree(np.concatenate(points)) if points else None
+
+    def pose(self, i: int, s: np.ndarray, order: int = 0) -> np.ndarray:
+        """Commanded pose of run ``i`` at ``s`` for the machine file's tool (order 1: d/ds, exact;
+        order 2: d²/ds² without the offset's own curvature, enough for the Newton steps)."""
+        run, off = self.runs[i], self.offsets[i]
+        out = run.evaluate(s, order) + (self.origin if order == 0 else 0.0)
+        if off == 0.0 or order == 2:
+            return out
+        x = run.evaluate(s) if order else out
+        shift = _tool_axis(x, self.axes, derivative=run.evaluate(s, 1) if order else None)
+        cols = [c for c, a in enumerate(self.axes) if a in "XYZ"]
+        out[:, cols] += off * shift[:, ["XYZ".index(self.axes[c]) for c in cols]]
+        return out
 
     def locate(self, poses: np.ndarray, k: int = 8) -> Located:
         n = len(poses)
@@ -204,14 +221,14 @@ class PathMap:
                 continue
             si, xi = s[sel], poses[sel]
             for _ in range(steps):
-                e = (r.evaluate(si) + self.origin - xi) * w
-                d1, d2 = r.evaluate(si, 1) * w, r.evaluate(si, 2) * w
+                e = (self.pose(i, si) - xi) * w
+                d1, d2 = self.pose(i, si, 1) * w, self.pose(i, si, 2) * w
                 grad = np.einsum("ij,ij->i", e, d1)
                 hess = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", e, d2)
                 step = np.where(hess > 1e-12, grad / np.where(hess > 1e-12, hess, 1.0), 0.0)
                 si = np.clip(si - np.clip(step, -_GRID, _GRID), 0.0, r.length)
             s[sel] = si
-            err[sel] = r.evaluate(si) + self.origin - xi
+            err[sel] = self.pose(i, si) - xi
         return run, s, err
 
     def tip_feed(self, loc: Located, override: float) -> np.ndarray:
@@ -227,35 +244,35 @@ class PathMap:
         return out
 
 
+def _tool_axis(poses: np.ndarray, axes: tuple[str, ...], derivative: np.ndarray | None = None) -> np.ndarray:
+    """Tool axis u = R_y(B)·R_x(A)·e_z (n, 3) of poses (deg; missing angles are 0), or its derivative
+    along the path given the pose ``derivative`` (deg per unit of s)."""
+    def col(x: np.ndarray, letter: str) -> np.ndarray:
+        return np.radians(x[:, axes.index(letter)]) if letter in axes else np.zeros(len(x))
+
+    a, b = col(poses, "A"), col(poses, "B")
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    if derivative is None:
+        return np.stack([sb * ca, -sa, cb * ca], axis=-1)
+    da, db = col(derivative, "A"), col(derivative, "B")
+    return (np.stack([-sa * sb, -ca, -sa * cb], axis=-1) * da[:, None]
+            + np.stack([cb * ca, np.zeros_like(a), -sb * ca], axis=-1) * db[:, None])
+
+
 def tool_poses(rec: Recording, runs: list) -> tuple[np.ndarray, Located, PathMap]:
-    """Tool poses of every sample by forward kinematics (seeded by the nearest commanded pose), and
-    where they are on the commanded path. Runs with a tool length offset (G43) use that tool."""
+    """Tool poses (n, naxes) of every sample by forward kinematics of the machine file's tool, seeded
+    by the nearest commanded pose, and where they are on the commanded path."""
     mach = rec.machine
-    weight = mach.path_tolerance / mach.orientation_tolerance
-    offsets = sorted({float(r.tool_offset[2]) for r in runs} or {0.0})
-    best_pose = best_loc = best_map = None
-    for off in offsets:
-        m = mach.with_tool_length(mach.tool_length + off) if off else mach
-        group = [r for r in runs if float(r.tool_offset[2]) == off]
-        pmap = PathMap(group, rec.origin, mach.axes, weight)
-        try:
-            poses = m.forward(rec.q, check=False)
-            loc = pmap.locate(poses)
-            seeded = m.forward(rec.q, seed=_commanded(pmap, loc, poses), check=False)
-        except KinematicsError as exc:
-            raise ModpkmError(f"{rec.path}: sample {exc.index}: forward kinematics failed: {exc}") from exc
-        loc = pmap.locate(seeded)
-        if best_loc is None:
-            best_pose, best_loc, best_map = seeded, loc, pmap
-            continue
-        closer = np.linalg.norm(loc.error * pmap.w, axis=1) < np.linalg.norm(best_loc.error * pmap.w, axis=1)
-        best_pose = np.where(closer[:, None], seeded, best_pose)
-        best_loc = Located(np.where(closer, loc.run, best_loc.run), np.where(closer, loc.s, best_loc.s),
-                           np.where(closer[:, None], loc.error, best_loc.error))
-    return best_pose, best_loc, best_map
+    pmap = PathMap(runs, rec.origin, mach.axes, mach.path_tolerance / mach.orientation_tolerance)
+    try:
+        poses = mach.forward(rec.q, check=False)
+        seeded = mach.forward(rec.q, seed=_commanded(pmap.locate(poses), poses), check=False)
+    except KinematicsError as exc:
+        raise ModpkmError(f"{rec.path}: sample {exc.index}: forward kinematics failed: {exc}") from exc
+    return seeded, pmap.locate(seeded), pmap
 
 
-def _commanded(pmap: PathMap, loc: Located, poses: np.ndarray) -> np.ndarray:
+def _commanded(loc: Located, poses: np.ndarray) -> np.ndarray:
     good = np.isfinite(loc.error).all(axis=1)
     return np.where(good[:, None], poses + np.where(good[:, None], loc.error, 0.0), poses)
 
