@@ -306,3 +306,11 @@ def test_tight_blend_on_a_long_run_is_not_mistaken_for_a_corner():
                                                                        np.inf, 2)])
     with pytest.raises(PlanningError):
         check_corners(JointSpace(corner, FakeBiglide(), ORIGIN2), "b.ngc")
+
+
+def test_zero_length_run_gives_an_empty_plan_and_no_samples():
+    run = straight((10, 10), (10, 10))
+    assert run.length == 0
+    plan = plan_run(run, FakeBiglide(), ORIGIN2)
+    assert plan.duration == 0 and plan.sdd.size == 0
+    assert list(sample_run(plan, 1000.0)) == []

@@ -106,7 +106,7 @@ class FakeRun:
             u = (s[m] - self.breaks[k])[:, None]
             if p[0] == "line":
                 p0, p1 = np.asarray(p[1], float), np.asarray(p[2], float)
-                d = (p1 - p0) / np.linalg.norm(p1 - p0)
+                d = (p1 - p0) / max(np.linalg.norm(p1 - p0), 1e-300)
                 out[m] = (p0 + u * d, np.broadcast_to(d, (m.sum(), self.naxes)), 0.0)[order]
             else:
                 c, r, a0, da = np.asarray(p[1], float), p[2], p[3], p[4]

@@ -128,6 +128,9 @@ def _braking_distance(w: _Window, vmax: np.ndarray, amax: np.ndarray) -> float:
     xcap = speed_caps(w.dq, vmax, w.feed)
     with np.errstate(divide="ignore"):
         decel = np.min(amax / np.abs(w.dq), axis=1)
+    xcap, decel = xcap[np.isfinite(xcap)], decel[np.isfinite(decel)]
+    if xcap.size == 0 or decel.size == 0:
+        return 0.0
     return float(np.max(xcap) / (2 * np.min(decel)))
 
 
@@ -139,6 +142,8 @@ def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = Non
     opts = options or PlanOptions()
     space = JointSpace(run, machine, np.asarray(origin, dtype=float))
     check_poses(space, file, opts.check_step, opts.pose_chunk)
+    if not space.length > 0:
+        return plan_grid(space, np.zeros(1), opts, file)  # nothing to move: an empty plan at rest
     check_corners(space, file)
     return plan_grid(space, run_gridpoints(space, opts), opts, file)
 
