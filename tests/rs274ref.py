@@ -10,9 +10,12 @@ records and ``first_difference`` compares the two lists.
 Normalisations applied to *both* sides (each one a documented LinuxCNC/ours difference in
 bookkeeping, not in motion):
 
-* zero-length straight moves are dropped (rs274 repeats the retract point in canned cycles);
-* spindle and coolant are compared as state changes (signed rpm; mist/flood), so that rs274's
-  ``SET_SPINDLE_SPEED`` while stopped, or ``MIST_OFF`` + ``FLOOD_OFF`` for one M9, count once;
+* a straight move that stays within tolerance of the previous point is passed over, on either side,
+  when it is what keeps the lists apart (rs274 repeats the retract point in canned cycles, and prints
+  micrometre moves of CAM output as null moves);
+* spindle and coolant are compared as state changes (signed rpm; mist/flood): rs274's
+  ``SET_SPINDLE_SPEED`` while stopped, or ``MIST_OFF`` + ``FLOOD_OFF`` for one M9, count once, and of
+  spindle changes with no other record between them (``S`` then ``M3`` of one block) the last counts;
 * spindle/coolant stops right before the program end are folded into the end (M2 implies them);
 * under G93 rs274 prints the per-block feed in units/min; ours (1/min) is converted with LinuxCNC's
   move length rule (XYZ length, else ABC length; helix length for arcs) before comparing.
@@ -271,7 +274,6 @@ class Rec:
     tol: float = 0.0
     feed_tol: float = 0.0
     feed_floor: float = 0.0
-    partial: bool = False  # rs274's SET_SPINDLE_SPEED: may be the first half of a block's S + M3/M4
 
 
 _CMD = re.compile(r"^\s*(?:\d+\s+)?N\S*\s+([A-Z_0-9]+)\((.*)\)\s*$")
@@ -294,13 +296,23 @@ def _nums(args: str) -> list[float]:
     return [float(tok) for tok in re.split(r"[,\s]+", args.strip()) if tok]
 
 
+ROTATED_ARC = "G18/G19 arc in an XY-rotated work offset (the arc plane leaves the machine planes)"
+
+
 def trace_out_of_scope(trace: str) -> str | None:
     """Reason why a trace uses a canonical command of a feature we do not model, or None."""
+    rotated, plane = False, "CANON_PLANE_XY"
     for _, cmd, args in trace_commands(trace):
         if cmd in TRACE_RULES:
             return TRACE_RULES[cmd]
         if cmd == "SET_FEED_MODE" and _nums(args)[-1] != 0:
             return "feed per revolution (G95)"
+        if cmd == "SET_XY_ROTATION":
+            rotated = _nums(args)[0] != 0.0
+        elif cmd == "SELECT_PLANE":
+            plane = args.strip()
+        elif cmd == "ARC_FEED" and rotated and plane != "CANON_PLANE_XY":
+            return ROTATED_ARC  # a Move cannot hold it: ours must reject such a program
     return None
 
 
@@ -396,8 +408,7 @@ def parse_trace(trace: str) -> list[Rec]:
             else:
                 canon.spindle_dir = _SPINDLE_DIR.get(cmd, 0)
             signed_rpm = canon.spindle_dir * canon.spindle_speed
-            recs.append(Rec("spindle", line, value=signed_rpm, tol=PRINT_HALF_ULP,
-                            partial=cmd == "SET_SPINDLE_SPEED"))
+            recs.append(Rec("spindle", line, value=signed_rpm, tol=PRINT_HALF_ULP))
         elif cmd in ("MIST_ON", "FLOOD_ON", "MIST_OFF", "FLOOD_OFF"):
             value = {"MIST_ON": 7, "FLOOD_ON": 8, "MIST_OFF": -7, "FLOOD_OFF": -8}[cmd]
             recs.append(Rec("coolant_raw", line, value=float(value)))
@@ -414,10 +425,7 @@ def _arc(canon: _Canon, line: int, v: list[float], start: Vec6) -> Rec:
     c[first], c[second] = v[2], v[3]
     centre = canon.to_machine(c)
     i, j = sorted((first, second))  # our centre is in XY / XZ / YZ order
-    # An XY rotation turns a G18/G19 arc out of the machine plane: no XZ/YZ arc can equal it.
-    plane = f"{canon.plane} turned {canon.rotation:g} deg about Z" if canon.rotation and canon.plane != "XY" \
-        else canon.plane
-    rec = Rec("arc", line, end=end, center=(centre[i], centre[j]), plane=plane, turns=int(v[4]),
+    rec = Rec("arc", line, end=end, center=(centre[i], centre[j]), plane=canon.plane, turns=int(v[4]),
               tool_offset=canon.tool, tol=canon.tol, feed_tol=_feed_tol(canon), feed_floor=_feed_floor(canon))
     return replace(rec, feed=_ref_feed(canon, start, end, rec))
 
@@ -444,18 +452,31 @@ def _feed_floor(canon: _Canon) -> float:
 
 def normalise(recs: Iterable[Rec]) -> list[Rec]:
     """Apply the shared normalisations (see module docstring) to a record stream."""
+    return _state_changes(_fold_stops_into_end(recs))
+
+
+def _fold_stops_into_end(recs: Iterable[Rec]) -> list[Rec]:
+    out: list[Rec] = []
+    for r in recs:
+        if r.kind == "end":  # M2 stops spindle and coolant anyway; rs274 says so, we need not
+            while out and (out[-1].kind in ("spindle", "coolant") and out[-1].value in (0.0, 9.0)
+                           or out[-1].kind == "coolant_raw" and out[-1].value < 0):
+                out.pop()
+        out.append(r)
+    return out
+
+
+def _state_changes(recs: Iterable[Rec]) -> list[Rec]:
     out: list[Rec] = []
     spindle = 0.0
     mist = flood = False
     for r in recs:
         if r.kind == "spindle":
+            if out and out[-1].kind == "spindle":  # changes with nothing between (S then M3): last counts
+                out.pop()
+                spindle = _last_spindle(out)
             if abs(r.value - spindle) <= 1e-9:
                 continue
-            if out and out[-1].kind == "spindle" and out[-1].partial:  # one block's S, then M3/M4/M5
-                out.pop()
-                if abs(r.value - _last_spindle(out)) <= 1e-9:
-                    spindle = r.value
-                    continue
             spindle = r.value
         elif r.kind in ("coolant_raw", "coolant"):
             before = (mist, flood)
@@ -472,9 +493,6 @@ def normalise(recs: Iterable[Rec]) -> list[Rec]:
             if (mist, flood) == before or (r.value < 0 and (mist or flood)):
                 continue  # no change, or one half of rs274's MIST_OFF + FLOOD_OFF for an M9
             r = Rec("coolant", r.where, value=r.value if r.value > 0 and (mist or flood) else 9.0)
-        elif r.kind == "end":
-            while out and out[-1].kind in ("spindle", "coolant") and (out[-1].value in (0.0, 9.0)):
-                out.pop()
         out.append(r)
     return out
 
@@ -772,6 +790,8 @@ def evaluate(case: Case) -> Outcome:
         ours = "" if reason or "crashed" in ref_run.error else f"; ours: {_our_verdict(case)}"
         return Outcome(case.id, "out_of_scope", detail=f"rs274 rejects it: {ref_run.error}{ours}")
     reason = reason or trace_out_of_scope(ref_run.trace)
+    if reason == ROTATED_ARC:
+        return Outcome(case.id, "out_of_scope", detail=f"{reason}; ours: {_our_verdict(case)}")
     if reason:
         return Outcome(case.id, "out_of_scope", detail=reason)
     notes = ("M2 appended for rs274",) if ref_run.end_appended else ()

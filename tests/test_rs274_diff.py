@@ -261,8 +261,9 @@ def test_feature_tour_matches_rs274(name: str, rs274, tmp_path: Path) -> None:
     program = tmp_path / f"{name}.ngc"
     program.write_text(FEATURE_TOURS[name])
     outcome = R.evaluate(R.Case(name, program))
-    if name == "rotated-wcs-xz-arc" and outcome.status == "ours_error":
-        return  # rejecting what our Move cannot represent is right
+    if name == "rotated-wcs-xz-arc":  # our Move cannot represent it: we must reject it
+        assert outcome.status == "out_of_scope" and "ours: rejects it too" in outcome.detail, outcome.detail
+        return
     assert outcome.status == "match" and outcome.ref > 2, f"{outcome.status}: {outcome.detail}"
 
 
@@ -313,7 +314,7 @@ def test_normalise_spindle_and_coolant() -> None:
         R.Rec("rapid", 1, end=(1, 0, 0, 0, 0, 0)),
         R.Rec("spindle", 3, value=0.0),  # S while stopped: no change
         R.Rec("spindle", 4, value=1000.0),
-        R.Rec("spindle", 5, value=1000.0),
+        R.Rec("spindle", 5, value=1000.0),  # a run of spindle changes: the last one counts
         R.Rec("coolant_raw", 6, value=8.0),
         R.Rec("coolant_raw", 7, value=-7.0),  # rs274's M9 = MIST_OFF + FLOOD_OFF
         R.Rec("coolant_raw", 8, value=-8.0),
@@ -324,7 +325,7 @@ def test_normalise_spindle_and_coolant() -> None:
     ]
     out = R.normalise(recs)
     assert [(r.kind, r.where, r.value) for r in out] == [
-        ("rapid", 1, 0), ("spindle", 4, 1000), ("coolant", 6, 8), ("coolant", 8, 9), ("coolant", 9, 8),
+        ("rapid", 1, 0), ("spindle", 5, 1000), ("coolant", 6, 8), ("coolant", 8, 9), ("coolant", 9, 8),
         ("end", 12, 0)]
 
 
@@ -424,10 +425,13 @@ def _arc(draw) -> str:
     return f"{plane} G91 {code} {p}{ex:.4f} {q}{ey:.4f}{helix} {centre}{turns}\nG90"
 
 
+BLOCK_KINDS = ("rapid", "feed", "feed", "arc", "arc", "rotary", "offset", "g92", "g52", "tool", "units",
+               "inverse", "spindle", "dwell", "incremental")
+
+
 @st.composite
-def _block(draw) -> str:
-    kind = draw(st.sampled_from(["rapid", "feed", "feed", "arc", "arc", "rotary", "offset", "g92", "g52",
-                                 "tool", "units", "inverse", "spindle", "dwell", "incremental"]))
+def _block(draw, kinds: tuple[str, ...] = BLOCK_KINDS) -> str:
+    kind = draw(st.sampled_from(kinds))
     if kind == "rapid":
         return f"G0 {_axes(draw, 'XYZ')}"
     if kind == "feed":
@@ -457,12 +461,14 @@ def _block(draw) -> str:
     return f"G91 G1 {_axes(draw, 'XYZ')} F{draw(_pos) * 10:g}\nG90"
 
 
-# Rotated work offsets are set up front only: rs274 mishandles a rotation change while a G92/G52
-# offset is in force (the current point jumps; see docs/rs274-differential.md).
-_rotations = st.lists(st.tuples(st.integers(1, 3), st.integers(-90, 90)), max_size=3).map(
+# Rotated work offsets are set up front, and never mixed with G92/G52: rs274's own current point is
+# inconsistent there (see "rs274 quirks" in docs/rs274-differential.md).
+_rotations = st.lists(st.tuples(st.integers(1, 3), st.integers(-90, 90)), min_size=1, max_size=3).map(
     lambda rs: "".join(f"G10 L2 P{n} R{r}\n" for n, r in rs))
-random_program = st.tuples(_rotations, st.lists(_block(), min_size=1, max_size=25)).map(
-    lambda p: "G21 G90 G17 G94 F100\n" + p[0] + "\n".join(p[1]) + "\nM2\n")
+_unrotated = st.lists(_block(), min_size=1, max_size=25).map("\n".join)
+_rotated = st.tuples(_rotations, st.lists(_block(tuple(k for k in BLOCK_KINDS if k not in ("g92", "g52"))),
+                                          min_size=1, max_size=25)).map(lambda p: p[0] + "\n".join(p[1]))
+random_program = st.one_of(_unrotated, _rotated).map(lambda body: f"G21 G90 G17 G94 F100\n{body}\nM2\n")
 
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
@@ -475,7 +481,8 @@ def _agree(text: str) -> None:
         outcome = R.evaluate(R.Case("fuzz.ngc", program))
     if outcome.status == "out_of_scope" and "rs274 crashed" in outcome.detail:
         return  # rs274's own bug (reported); nothing to compare
-    if outcome.status == "out_of_scope" and "rs274 rejects it" in outcome.detail:
+    if outcome.status == "out_of_scope" and ("rs274 rejects it" in outcome.detail
+                                             or outcome.detail.startswith(R.ROTATED_ARC)):
         assert "ours: rejects it too" in outcome.detail, f"{outcome.detail}\n--- program ---\n{text}"
         return
     assert outcome.status == "match", f"{outcome.status}: {outcome.detail}\n--- program ---\n{text}"
@@ -490,7 +497,7 @@ def test_random_programs_agree_with_rs274(rs274, text: str) -> None:
 
 @pytest.mark.rs274
 @pytest.mark.slow
-@settings(FUZZ, max_examples=1000, derandomize=False)
+@settings(FUZZ, max_examples=1000, derandomize=False, database=settings.default.database)  # replays failures
 @given(random_program)
 def test_random_programs_agree_with_rs274_campaign(rs274, text: str) -> None:
     _agree(text)
