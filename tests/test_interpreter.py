@@ -445,3 +445,16 @@ def test_position_and_tool_parameters_follow_the_state() -> None:
     # #5420.. = current program position (program units), #5400 = tool in the spindle
     e = ends("G20 G0 X1 Y2\nT4 M6\nG0 X#5421 Y#5420 Z#5400\n")
     assert e[-1][:3] == approx((2 * INCH, 1 * INCH, 4 * INCH))
+
+
+@pytest.mark.parametrize(("program", "z"), [
+    # rs274 (checked once by hand) re-reads its position after M6 from the canonical layer, which has
+    # not seen a G43 made since the last move: G43 on the M6 line or before it leaves the tip where it
+    # was (Z0); a G43 on a later line shifts the tip by the offset (Z-10) until Z is programmed.
+    ("G0 Z0\nT1 M6\nG43 H1\nG0 X1\n", -10.0),
+    ("G0 Z0\nT1 M6 G43 H1\nG0 X1\n", 0.0),
+    ("G0 Z0\nG43 H1\nT1 M6\nG0 X1\n", 0.0),
+])
+def test_m6_re_reads_the_position_like_rs274(program: str, z: float) -> None:
+    m = motions(program, tool_table={1: (0.0, 0.0, 10.0)})
+    assert m[-1].end[2] == z and m[-1].tool_offset == (0, 0, 10)
