@@ -68,11 +68,11 @@ def classify(base: CircLin, L: np.ndarray, rot_only: np.ndarray, exact_path: np.
     d = np.zeros(nj)
     if nj <= 0:
         return Junctions(kind, reason, d)
-    j0, j1 = np.arange(nj), np.arange(1, m)
-    w1 = circlin_eval(base.take(j0), L[:-1], 1)
-    w2 = circlin_eval(base.take(j1), np.zeros(nj), 1)
-    k1 = circlin_eval(base.take(j0), L[:-1], 2)
-    k2 = circlin_eval(base.take(j1), np.zeros(nj), 2)
+    inc, out = base.slice(0, nj), base.slice(1, m)  # views: the incoming and outgoing piece of each junction
+    w1 = circlin_eval(inc, L[:-1], 1)
+    w2 = circlin_eval(out, np.zeros(nj), 1)
+    k1 = circlin_eval(inc, L[:-1], 2)
+    k2 = circlin_eval(out, np.zeros(nj), 2)
     tangent_jump = np.abs(w1 - w2).max(axis=1) > _SMOOTH_EPS
     smooth = ~tangent_jump & (np.abs(k1 - k2).max(axis=1) <= _SMOOTH_EPS)
 
