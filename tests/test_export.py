@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_verify_support import posted
+from test_verify_support import THREE_AXIS, posted
 
 from modpkm_cnc.cli import main
 from modpkm_cnc.errors import ModpkmError
@@ -77,3 +77,11 @@ def test_cli_export(tmp_path, capsys):
     assert "worst tip deviation" in capsys.readouterr().out
     assert main(["export", str(posted())]) == 2
     assert main(["export", str(posted()), "--gcode", str(ngc), "--tolerance", "0"]) == 2
+
+
+def test_three_axis_export_uses_x_y_z():
+    rec3 = load(posted("biglide3", THREE_AXIS))
+    prog = joint_gcode(rec3)
+    g1 = next(line for line in prog.text.splitlines() if line.startswith("G1 "))
+    assert [w[0] for w in g1.split()[1:]] == ["X", "Y", "Z", "F"]
+    assert replay_gcode(rec3, prog.text).deviation <= rec3.machine.path_tolerance + 1e-4

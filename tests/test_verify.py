@@ -7,7 +7,9 @@ import json
 
 import numpy as np
 import pytest
-from test_verify_support import posted, rewrite
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_verify_support import THREE_AXIS, posted, rewrite
 
 from modpkm_cnc.cli import main
 from modpkm_cnc.errors import ModpkmError
@@ -166,3 +168,26 @@ def test_a_file_without_attachments_is_unreadable(tmp_path):
         w.finish({})
     with pytest.raises(ModpkmError, match="attached"):
         verify(out)
+
+
+@settings(max_examples=40, deadline=None)
+@given(a=st.floats(-60, 60), b=st.floats(-60, 60), da=st.floats(-2, 2), db=st.floats(-2, 2))
+def test_tool_axis_derivative_matches_finite_differences(a, b, da, db):
+    from modpkm_cnc.output.verify import _tool_axis
+
+    axes = ("X", "Y", "Z", "A", "B")
+    pose = np.array([[0.0, 0.0, 0.0, a, b]])
+    step = np.array([[0.0, 0.0, 0.0, da, db]])
+    h = 1e-6
+    numeric = (_tool_axis(pose + h * step, axes) - _tool_axis(pose - h * step, axes)) / (2 * h)
+    np.testing.assert_allclose(_tool_axis(pose, axes, derivative=step), numeric, atol=1e-8)
+    assert np.linalg.norm(_tool_axis(pose, axes)) == pytest.approx(1.0)
+
+
+
+
+def test_three_axis_machine_passes_and_has_no_orientation_check():
+    result = verify(posted("biglide3", THREE_AXIS))
+    assert result.ok, result.table()
+    names = {c.name for c in result.checks}
+    assert "tool orientation on the commanded path" not in names and "q3 stroke margin" in names

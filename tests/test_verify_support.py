@@ -36,6 +36,19 @@ G0 Z10
 M2
 """
 
+THREE_AXIS = """( 3 axes )
+G21 G90 G17 G94
+G64 P0.005
+G0 Z5
+G0 X-10 Y-10
+G1 Z0 F600
+G1 X10 Y-10 F1500
+G3 X10 Y10 I0 J10
+G1 X-10 Y10
+G0 Z5
+M2
+"""
+
 
 @functools.cache
 def _folder() -> Path:
