@@ -82,10 +82,12 @@ def _first_error(machine, poses: np.ndarray) -> KinematicsError | None:
 
 
 def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
-    """Joint tangent q'(s) continuous across every interior piece break (relative jump <= ``tol``).
+    """Path tangent x'(s) continuous across every interior piece break (relative jump <= ``tol``).
 
     TOPP-RA crosses an unblended corner at full speed (an infinite acceleration), so a run must not
-    contain one: the tool path stage blends corners or ends the run there.
+    contain one: the tool path stage blends corners or ends the run there. The joint tangent
+    q' = J⁻¹·x' jumps exactly when x' does (IK is smooth inside the checked workspace), so the cheaper
+    pose tangent is compared.
     """
     edges = piece_breaks(space.run)
     b = edges[1:-1]
@@ -95,14 +97,14 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
     # absolute step could itself look like a corner; never below the float resolution of s.
     pieces = np.diff(edges)
     eps = np.maximum(1e-6 * np.minimum(pieces[:-1], pieces[1:]), 64 * np.spacing(max(space.length, 1.0)))
-    _, before, _ = space.derivatives(b - eps)
-    _, after, _ = space.derivatives(b + eps)
-    scale = np.maximum(np.abs(before).max(axis=1), np.abs(after).max(axis=1))
-    jump = np.abs(after - before).max(axis=1) / np.where(scale > 0, scale, 1.0)
+    before = np.asarray(space.run.evaluate(b - eps, 1), dtype=float)
+    after = np.asarray(space.run.evaluate(b + eps, 1), dtype=float)
+    scale = np.maximum(np.linalg.norm(before, axis=1), np.linalg.norm(after, axis=1))
+    jump = np.linalg.norm(after - before, axis=1) / np.where(scale > 0, scale, 1.0)
     bad = np.flatnonzero(jump > tol)
     if bad.size:
         k = bad[0]
-        raise fail(space.run, file, b[k], f"corner not blended: joint tangent jumps by {jump[k]:.3g} "
+        raise fail(space.run, file, b[k], f"corner not blended: path tangent jumps by {jump[k]:.3g} "
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
