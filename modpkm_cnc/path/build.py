@@ -318,10 +318,11 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
     bj = np.flatnonzero(isbl)
     ts, te = np.zeros(m), np.zeros(m)
     te[bj], ts[bj + 1] = jn.d[bj], jn.d[bj]
-    trimmed = base.trimmed(ts)
     Lt = L - ts - te
     kb = np.flatnonzero(Lt > 1e-12 * (1.0 + L))
-    coef = blend.blend_coefficients(base, L, bj, jn.d[bj])
+    coef = np.empty((bj.size, 6, n))
+    for lo in range(0, bj.size, 8192):  # in chunks: the temporaries stay a few MB
+        coef[lo:lo + 8192] = blend.blend_coefficients(base, L, bj[lo:lo + 8192], jn.d[bj[lo:lo + 8192]])
     # Blends take the smaller neighbour's cap (and its kind of cap).
     lower = cap[bj + 1] < cap[bj]
     bcap = np.where(lower, cap[bj + 1], cap[bj])
@@ -330,7 +331,7 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
     stops = jn.kind == blend.STOP
     gid = np.concatenate([[0], np.cumsum(stops)])  # run index of each base piece
     ngroups = int(gid[-1]) + 1
-    cl_all = trimmed.take(kb)
+    cl_all = base.take(kb).trimmed(ts[kb])
     blend_T = 2 * jn.d[bj]
     keys = np.concatenate([2 * kb, 2 * bj + 1])
     order = np.argsort(keys, kind="stable")
