@@ -397,9 +397,17 @@ _coord = st.integers(-400, 400).map(lambda v: v / 8)  # exact in binary and in 4
 _pos = st.integers(1, 160).map(lambda v: v / 8)
 
 
+def _value(draw) -> str:
+    v = draw(_coord)
+    if draw(st.integers(0, 9)) == 0:  # now and then an expression or a parameter
+        w = draw(_pos)
+        return draw(st.sampled_from([f"[{v + w:g}-{w:g}]", f"[{v * 2:g}/2]", f"[#1+{v:g}]"]))
+    return f"{v:g}"
+
+
 def _axes(draw, letters: str) -> str:
     chosen = draw(st.lists(st.sampled_from(letters), min_size=1, max_size=len(letters), unique=True))
-    return " ".join(f"{a}{draw(_coord):g}" for a in sorted(chosen))
+    return " ".join(f"{a}{_value(draw)}" for a in sorted(chosen))
 
 
 @st.composite
@@ -426,7 +434,7 @@ def _arc(draw) -> str:
 
 
 BLOCK_KINDS = ("rapid", "feed", "feed", "arc", "arc", "rotary", "offset", "g92", "g52", "tool", "units",
-               "inverse", "spindle", "dwell", "incremental")
+               "inverse", "spindle", "dwell", "incremental", "cycle")
 
 
 @st.composite
@@ -458,17 +466,27 @@ def _block(draw, kinds: tuple[str, ...] = BLOCK_KINDS) -> str:
         return draw(st.sampled_from(["M3 S1000", "M4 S500", "M5", "S2000", "M8", "M9", "M7"]))
     if kind == "dwell":
         return f"G4 P{draw(_pos) / 10:g}"
+    if kind == "cycle":  # any R/Z relation: both must accept it alike or reject it alike
+        code = draw(st.sampled_from(["G81", "G82", "G83", "G73", "G85", "G89"]))
+        extra = {"G82": " P0.5", "G83": " Q1.5", "G73": " Q1.5", "G89": " P0.25"}.get(code, "")
+        mode = draw(st.sampled_from(["G90", "G91"]))
+        repeat = f" L{draw(st.integers(1, 3))}" if mode == "G91" else ""
+        retract = draw(st.sampled_from(["G98", "G99"]))
+        z, r = draw(_coord), draw(_coord)
+        return f"{mode} {retract} {code} {_axes(draw, 'XY')} Z{z:g} R{r:g}{extra}{repeat}\nG80 G90"
     return f"G91 G1 {_axes(draw, 'XYZ')} F{draw(_pos) * 10:g}\nG90"
 
 
-# Rotated work offsets are set up front, and never mixed with G92/G52: rs274's own current point is
-# inconsistent there (see "rs274 quirks" in docs/rs274-differential.md).
+# Rotated work offsets are set up front, and never mixed with G92/G52 or tool changes: rs274's own
+# current point is inconsistent there (see "rs274 quirks" in docs/rs274-differential.md).
 _rotations = st.lists(st.tuples(st.integers(1, 3), st.integers(-90, 90)), min_size=1, max_size=3).map(
     lambda rs: "".join(f"G10 L2 P{n} R{r}\n" for n, r in rs))
 _unrotated = st.lists(_block(), min_size=1, max_size=25).map("\n".join)
-_rotated = st.tuples(_rotations, st.lists(_block(tuple(k for k in BLOCK_KINDS if k not in ("g92", "g52"))),
-                                          min_size=1, max_size=25)).map(lambda p: p[0] + "\n".join(p[1]))
-random_program = st.one_of(_unrotated, _rotated).map(lambda body: f"G21 G90 G17 G94 F100\n{body}\nM2\n")
+_ROTATED_KINDS = tuple(k for k in BLOCK_KINDS if k not in ("g92", "g52", "tool"))
+_rotated = st.tuples(_rotations, st.lists(_block(_ROTATED_KINDS), min_size=1, max_size=25)).map(
+    lambda p: p[0] + "\n".join(p[1]))
+random_program = st.one_of(_unrotated, _rotated).map(
+    lambda body: f"G21 G90 G17 G94 F100 #1=2.5\n{body}\nM2\n")
 
 FUZZ = settings(max_examples=60, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
