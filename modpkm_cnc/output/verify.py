@@ -180,12 +180,17 @@ class PathMap:
         out[:, cols] += off * shift[:, ["XYZ".index(self.axes[c]) for c in cols]]
         return out
 
-    def locate(self, poses: np.ndarray, k: int = 8) -> Located:
+    def locate(self, poses: np.ndarray, k: int = 8, near: Located | None = None) -> Located:
+        """Nearest commanded points of ``poses`` (n, naxes); ``near``: a previous answer for nearby
+        poses to start from."""
         n = len(poses)
         if self._tree is None:
             return Located(np.full(n, -1), np.zeros(n), np.full(poses.shape, np.inf))
-        _, j = self._tree.query(poses * self.w)
-        run, s, err = self._refine(self._run[j], self._s[j], poses)
+        if near is None:
+            _, j = self._tree.query(poses * self.w)
+            run, s, err = self._refine(self._run[j], self._s[j], poses)
+        else:
+            run, s, err = self._refine(near.run, near.s, poses)
         far = np.flatnonzero(np.linalg.norm(err * self.w, axis=1) > 1e-7)
         if far.size:
             k = min(k, len(self._s))
@@ -220,13 +225,19 @@ class PathMap:
             if not sel.size:
                 continue
             si, xi = s[sel], poses[sel]
+            active = np.arange(sel.size)  # points still moving (Newton converges in a few steps)
             for _ in range(steps):
-                e = (self.pose(i, si) - xi) * w
-                d1, d2 = self.pose(i, si, 1) * w, self.pose(i, si, 2) * w
+                sa, xa = si[active], xi[active]
+                e = (self.pose(i, sa) - xa) * w
+                d1, d2 = self.pose(i, sa, 1) * w, self.pose(i, sa, 2) * w
                 grad = np.einsum("ij,ij->i", e, d1)
                 hess = np.einsum("ij,ij->i", d1, d1) + np.einsum("ij,ij->i", e, d2)
                 step = np.where(hess > 1e-12, grad / np.where(hess > 1e-12, hess, 1.0), 0.0)
-                si = np.clip(si - np.clip(step, -_GRID, _GRID), 0.0, r.length)
+                new = np.clip(sa - np.clip(step, -_GRID, _GRID), 0.0, r.length)
+                si[active] = new
+                active = active[np.abs(new - sa) > 1e-12 * max(r.length, 1.0)]
+                if not active.size:
+                    break
             s[sel] = si
             err[sel] = self.pose(i, si) - xi
         return run, s, err
@@ -266,10 +277,11 @@ def tool_poses(rec: Recording, runs: list) -> tuple[np.ndarray, Located, PathMap
     pmap = PathMap(runs, rec.origin, mach.axes, mach.path_tolerance / mach.orientation_tolerance)
     try:
         poses = mach.forward(rec.q, check=False)
-        seeded = mach.forward(rec.q, seed=_commanded(pmap.locate(poses), poses), check=False)
+        first = pmap.locate(poses)
+        seeded = mach.forward(rec.q, seed=_commanded(first, poses), check=False)
     except KinematicsError as exc:
         raise ModpkmError(f"{rec.path}: sample {exc.index}: forward kinematics failed: {exc}") from exc
-    return seeded, pmap.locate(seeded), pmap
+    return seeded, pmap.locate(seeded, near=first), pmap
 
 
 def _commanded(loc: Located, poses: np.ndarray) -> np.ndarray:
