@@ -46,7 +46,7 @@ def test_while_do_while_repeat_break_continue() -> None:
     assert xs("#1=0\no1 while [#1 LT 3]\nG0 X#1\n#1=[#1+1]\no1 endwhile\n") == [0, 1, 2]
     assert xs("#1=5\no2 do\nG0 X#1\n#1=[#1+1]\no2 while [#1 LT 3]\n") == [5]  # body runs once
     assert xs("o3 repeat [3]\nG0 X7\no3 endrepeat\n") == [7, 7, 7]
-    brk = "#1=0\no4 while [1]\n#1=[#1+1]\no4 if [#1 GT 2]\no4 break\no4 endif\nG0 X#1\no4 endwhile\nG0 X9\n"
+    brk = "#1=0\no4 while [1]\n#1=[#1+1]\no7 if [#1 GT 2]\no4 break\no7 endif\nG0 X#1\no4 endwhile\nG0 X9\n"
     assert xs(brk) == [1, 2, 9]
     cont = ("#1=0\no5 while [#1 LT 4]\n#1=[#1+1]\no6 if [#1 EQ 2]\no5 continue\no6 endif\nG0 X#1\n"
             "o5 endwhile\n")
@@ -271,3 +271,14 @@ def test_cli_tool_table(tmp_path: Path, capsys) -> None:
     assert cli.main(["parse", str(prog), "--json", "--tool-table", str(tbl)]) == 0
     rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert rows[1]["tool_offset"] == [0, 0, 25]
+
+
+def test_a_label_opens_one_block_only_per_scope() -> None:
+    # LinuxCNC: "o10 while" on line 1 and again on line 4 of the main program is an error ...
+    err = error_of("#1=0\no10 while [#1 LT 1]\n#1=1\no10 endwhile\no10 while [0]\no10 endwhile\n")
+    assert err.message == "5: duplicate O-word label: 'o10 while [0]' - defined in line 2"
+    err = error_of("o2 if [1]\no2 endif\no2 if [1]\no2 endif\n")
+    assert err.message == "3: duplicate O-word label - already defined in line 1: 'o2 if [1]'"
+    # ... but loops re-run their own line, and each subroutine has its own labels
+    ok = "o<a> sub\no1 if [1]\no1 endif\no<a> endsub\no<a> call\no<a> call\no1 if [1]\nG0 X1\no1 endif\n"
+    assert xs(ok) == [1]

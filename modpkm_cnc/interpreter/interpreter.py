@@ -267,6 +267,7 @@ class Interpreter:
         self.line = 0
         self.raw = ""
         self.iterations = 0
+        self.labels: dict[tuple[str, str, str], int] = {}  # (file, sub, label) -> line opening it
         # modal state
         self.cur = [0.0] * 6
         self.coord = {i: [0.0] * 6 for i in range(1, 10)}
@@ -865,6 +866,7 @@ class Interpreter:
             self._call(name, self._eval_args(block), ow)
             return
         if kw == "if":
+            self._label(name, kw)
             blocks.append(["if", name, None, None])
             if self._cond(block):
                 return
@@ -897,6 +899,7 @@ class Interpreter:
                     blocks.pop()
                 return
             here = (self.src.start, self.src.lineno - 1)
+            self._label(name, kw)
             if not (blocks and blocks[-1][:2] == ["while", name]):
                 blocks.append(["while", name, here, None])
             if not self._cond(block):
@@ -909,6 +912,7 @@ class Interpreter:
             self._loop_back(blocks[-1][2], name)
             return
         if kw == "repeat":
+            self._label(name, kw)
             args = self._eval_args(block)
             if len(args) != 1:
                 raise self.error(f"O{name} repeat needs one [count] expression", ow.kpos)
@@ -956,6 +960,17 @@ class Interpreter:
                     self._skip_to(name, ("endrepeat",), "repeat")
             return
         raise self.error(f"unsupported O word keyword {kw}", ow.kpos)
+
+    def _label(self, name: str, kw: str) -> None:
+        """LinuxCNC lets a label open one if/while/repeat only, per subroutine (or main program)."""
+        key = (self.src.name, self.frames[-1].name, name)
+        first = self.labels.setdefault(key, self.line)
+        if first != self.line:
+            text = self.raw.strip()
+            if kw == "if":
+                raise self.error(f"{self.line}: duplicate O-word label - already defined in line {first}: "
+                                 f"'{text}'")
+            raise self.error(f"{self.line}: duplicate O-word label: '{text}' - defined in line {first}")
 
     def _find_sub(self, name: str) -> tuple[_Source, tuple[int, int]] | None:
         for src in (self.src, self.main):
