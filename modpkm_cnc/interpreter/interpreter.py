@@ -306,7 +306,6 @@ class Interpreter:
         self._seen = frozenset("fijkrp")  # word letters that need no note_axes() call
         self.value = 0.0
         self.value_returned = False
-        self.percent = False
         self.resync = False
         self.started = False
         cycles.reset(self)
@@ -755,7 +754,7 @@ class Interpreter:
                 norm = ""
             if norm.rstrip("\0") == "%":
                 if not self.started:
-                    self.started = self.percent = True
+                    self.started = True
                     return
                 raise _Stop
         try:
@@ -768,7 +767,7 @@ class Interpreter:
             return
         if block.norm.rstrip("\0") == "%":
             if not self.started:
-                self.started = self.percent = True
+                self.started = True
                 return
             raise _Stop
         self.started = True
@@ -1399,8 +1398,8 @@ class Interpreter:
             raise self.word_error(block, "l", f"unsupported: G10 L{ell:g}")
 
     def _home(self, block: Block, code: int) -> None:
+        """G28/G30: rapid to the (optional) intermediate point, then to the stored home (#5161../#5181..)."""
         words = block.words
-        start = list(self.cur)
         self._axis_targets(block, False)
         self.emit("rapid")
         base = 5161 if code == 280 else 5181
@@ -1411,7 +1410,6 @@ class Interpreter:
             home = self.params.numbered.get(base + k, 0.0)
             end[k] = home - (self.tlo[k] if k < 3 else 0.0)
         self.cur = self.to_program(end)
-        del start
         self.emit("rapid")
 
     # -- motion -------------------------------------------------------------------------------------
