@@ -191,3 +191,14 @@ def test_three_axis_machine_passes_and_has_no_orientation_check():
     assert result.ok, result.table()
     names = {c.name for c in result.checks}
     assert "tool orientation on the commanded path" not in names and "q3 stroke margin" in names
+
+
+def test_malformed_metadata_is_unreadable_not_a_traceback(tmp_path, capsys):
+    def break_options(name, d):
+        if name == "modpkm.job":
+            d["options"] = "fast"
+        return d
+
+    bad = rewrite(posted(), tmp_path / "options.mcap", metadata=break_options)
+    assert main(["verify", str(bad)]) == 2
+    assert "malformed" in capsys.readouterr().err

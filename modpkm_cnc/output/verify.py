@@ -110,7 +110,7 @@ def load(path: str | os.PathLike) -> Recording:
         first_index=np.array([b.first_index for b in batches]), count=np.array([len(b.t) for b in batches]),
         t=cat("t"), q=cat("q"), qd=cat("qd"), qdd=cat("qdd"), job=job, summary=meta.get(SUMMARY_METADATA, {}),
         machine=machine, machine_file=tomls[0][0], program_name=programs[0][0],
-        program=programs[0][1].decode("latin-1"),
+        program=programs[0][1].decode("utf-8", errors="replace"),  # as post read and attached it
     )
 
 
@@ -543,4 +543,7 @@ def check(rp: Replayed) -> Verification:
 
 def verify(path: str | os.PathLike) -> Verification:
     """Verify a posted file (see the module docstring); raises :class:`ModpkmError` when unreadable."""
-    return check(replay(path))
+    try:
+        return check(replay(path))
+    except (TypeError, KeyError, AttributeError, ValueError) as exc:  # metadata of the wrong shape
+        raise ModpkmError(f"{path}: malformed modpkm-cnc metadata: {type(exc).__name__}: {exc}") from exc
