@@ -15,7 +15,7 @@ from modpkm_cnc.planning.checks import piece_breaks
 from modpkm_cnc.planning.joint_path import JointPath, JointSpace
 from modpkm_cnc.planning.sampling import sample_run, state_at, verify_run
 from modpkm_cnc.planning.topp import PlanOptions
-from modpkm_cnc.planning.window import MIN_MARGIN, plan_run, run_gridpoints
+from modpkm_cnc.planning.window import plan_run, run_gridpoints
 
 
 def bang_bang(distance: float, v: float, a: float) -> float:
@@ -52,7 +52,7 @@ def test_straight_line_matches_bang_bang_time(distance):
     m = FakeBiglide()
     plan = plan_run(straight((0, -distance / 2), (0, distance / 2)), m, ORIGIN2, PlanOptions(ds_max=0.5))
     ref = bang_bang(distance, m.vmax[1] * 0.98, m.amax[1] * 0.98)
-    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 2e-3)  # 1e-3 of it is the grid slack
 
 
 def test_pure_rotation_matches_bang_bang_time():
@@ -60,19 +60,24 @@ def test_pure_rotation_matches_bang_bang_time():
     run = straight((10, 20, 0), (10, 20, 60), naxes=3)  # only B moves: 60 deg
     plan = plan_run(run, m, np.zeros(3), PlanOptions(ds_max=0.5))
     ref = bang_bang(60.0, m.vmax[2] * 0.98, m.amax[2] * 0.98)
-    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 2e-3)  # 1e-3 of it is the grid slack
     report = verify_run(plan)
     assert report.max_vel[:2].max() < 1e-9  # the legs stay put
 
 
-def test_margin_is_applied_to_both_limits():
+def test_margin_is_applied_to_both_limits_and_holds_on_every_sample():
     m = FakeBiglide()
     run = straight((0, -100), (0, 100))
-    for margin, used in ((0.1, 0.1), (0.0, MIN_MARGIN)):  # 0 is raised: limits hold only at gridpoints
+    for margin in (0.1, 0.0):
         plan = plan_run(run, m, ORIGIN2, PlanOptions(ds_max=0.5, margin=margin))
-        assert plan.margin == used
-        ref = bang_bang(200.0, m.vmax[1] * (1 - used), m.amax[1] * (1 - used))
-        assert plan.duration == pytest.approx(ref, rel=1e-3)
+        keep = 1 - margin
+        np.testing.assert_allclose(plan.vmax, m.vmax * keep)
+        ref = bang_bang(200.0, m.vmax[1] * keep, m.amax[1] * keep)
+        # planned a further 0.1 % (grid_slack) below, for the overshoot between gridpoints
+        assert ref <= plan.duration <= ref * (1 + 2e-3)
+        report = verify_run(plan)
+        assert report.vel_ratio <= keep * (1 + 1e-6) and report.acc_ratio <= keep * (1 + 1e-6)
+        assert report.acc_ratio >= keep * (1 - 2e-3)  # and it does use the limits
 
 
 # --- exact constant-acceleration model --------------------------------------------------------------
@@ -119,7 +124,7 @@ def test_feed_cap_and_override_are_honoured(override):
 def test_rapids_limited_by_the_machine_only():
     m = FakeBiglide()
     plan = plan_run(straight((0, -100), (0, 100)), m, ORIGIN2, PlanOptions(feed_override=0.1))
-    assert plan.sd.max() == pytest.approx(m.vmax[1] * 0.98, rel=1e-6)
+    assert plan.sd.max() == pytest.approx(m.vmax[1] * 0.98 * (1 - PlanOptions().grid_slack), rel=1e-6)
 
 
 # --- windows ------------------------------------------------------------------------------------

@@ -87,7 +87,7 @@ def test_rapid_along_y_is_bang_bang_on_the_real_biglide(biglide2):
     (run,) = runs_of(m, moves_from(m, [(0, -100), (0, 100)], kind="rapid"))
     plan = plan_run(run, m, np.zeros(2), PlanOptions(ds_max=0.5))
     ref = bang_bang(200.0, m.vmax[1] * 0.98, m.amax[1] * 0.98)
-    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 1e-3)
+    assert ref * (1 - 1e-9) <= plan.duration <= ref * (1 + 2e-3)  # 1e-3 of it is the grid slack
 
 
 def test_pure_rotation_matches_the_phase_plane_reference(biglide5):
@@ -96,7 +96,8 @@ def test_pure_rotation_matches_the_phase_plane_reference(biglide5):
     assert run.kinds == ("rotary",)
     plan = plan_run(run, m, np.zeros(5))
     space = JointSpace(run, m, np.zeros(5))
-    ref = reference_time(space, m.vmax * 0.98, m.amax * 0.98)
+    keep = 0.98 * (1 - PlanOptions().grid_slack)
+    ref = reference_time(space, m.vmax * keep, m.amax * keep)
     assert plan.duration == pytest.approx(ref, rel=5e-3)
     verify_run(plan)
 
@@ -106,7 +107,8 @@ def test_blended_program_matches_the_phase_plane_reference(biglide5):
     pts = [(0, 0, 0, 0, 0), (40, 0, 0, 0, 5), (40, 30, 10, 5, 5), (-20, 50, 0, 10, -5), (-30, -10, 0, 0, 0)]
     (run,) = runs_of(m, moves_from(m, pts, feed=3000.0), path_tolerance=0.5, stop_rapid_feed=False)
     plan = plan_run(run, m, np.zeros(5))
-    ref = reference_time(JointSpace(run, m, np.zeros(5)), m.vmax * 0.98, m.amax * 0.98)
+    keep = 0.98 * (1 - PlanOptions().grid_slack)
+    ref = reference_time(JointSpace(run, m, np.zeros(5)), m.vmax * keep, m.amax * keep)
     # the reference uses collocation on a fine grid; TOPP-RA on its coarser grid may only be slower
     assert plan.duration == pytest.approx(ref, rel=5e-3)
     report = verify_run(plan)
@@ -189,8 +191,9 @@ def _check_random_program(name, seed, margin, n=25):
         assert windowed.sd[0] == 0 and windowed.sd[-1] == 0
         assert abs(windowed.duration / single.duration - 1) <= 0.005
         for plan in (single, windowed):
-            report = verify_run(plan)  # raises on any sampled excess over the true limits or the feed
-            assert report.vel_ratio <= 1 + 1e-6 and report.acc_ratio <= 1 + 1e-6
+            report = verify_run(plan)  # raises on any sampled excess over the limits or the feed
+            keep = (1 - margin) * (1 + 1e-6)
+            assert report.vel_ratio <= keep and report.acc_ratio <= keep
 
 
 @pytest.mark.parametrize("name,seed,margin", [("biglide5", 1, 0.02), ("orthoglide", 2, 0.0)])

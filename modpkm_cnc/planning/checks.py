@@ -117,23 +117,37 @@ def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int):
     return sp, x
 
 
-def stage_ratios(
-    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
-
-    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. ``feed_cap(s)`` gives
-    the cap on ṡ (mm/s, inf on rapids); it is cheap and can vary fast inside a blend, so it is
-    looked at on more points than the kinematics.
-    """
+def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int) -> np.ndarray:
     n = s.size - 1
     sp, x = _interior(s, sd, sdd, points)
     u = np.repeat(sdd, points)
     _, dq, ddq = space.derivatives(sp)
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
     acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
-    joint = np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+    return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+
+
+def stage_ratios(
+    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
+    amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
+    near_points: int = 9,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
+
+    Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. Stages whose ratio
+    at ``points`` points exceeds ``near`` are looked at again on ``near_points`` points (the peak
+    between two check points is what the samples would find). ``feed_cap(s)`` gives the cap on ṡ
+    (mm/s, inf on rapids); it is cheap and can vary fast inside a blend, so it gets more points.
+    """
+    joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points)
+    close = np.flatnonzero(joint > near)
+    if close.size:
+        # the close stages side by side as one grid; every other stage of it is a real one
+        edges = np.column_stack([close, close + 1]).ravel()
+        dense = _joint_ratios(space, s[edges], sd[edges], sdd[np.repeat(close, 2)[:-1]],
+                              vmax, amax, near_points)[::2]
+        joint[close] = np.maximum(joint[close], dense)
+    n = s.size - 1
     sp, x = _interior(s, sd, sdd, feed_points)
     feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, feed_points).max(axis=1)
     return joint, feed
@@ -141,7 +155,8 @@ def stage_ratios(
 
 @dataclass
 class SampleReport:
-    """Running maxima over sampled blocks (units: joint units per s, s², s³; ratios to the true limits)."""
+    """Running maxima over sampled blocks (joint units per s, s², s³); ratios are to the machine's own
+    limits (so with a 2 % margin they stay <= 0.98)."""
 
     joint_names: tuple[str, ...]
     vmax: np.ndarray          # machine limits (without the margin)
@@ -171,22 +186,25 @@ class SampleReport:
 def check_block(
     report: SampleReport, run, file: str, s: np.ndarray, sd: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
     dt: float, feed_cap: np.ndarray | None = None, tip_speed: np.ndarray | None = None,
-    tol: float = 1e-6, prev_acc: np.ndarray | None = None,
+    tol: float = 1e-6, prev_acc: np.ndarray | None = None, limits: tuple | None = None,
 ) -> None:
-    """Check one block of samples against the true machine limits, update ``report``; raise on violation.
+    """Check one block of samples, update ``report``; raise :class:`PlanningError` on a violation.
 
-    ``dq``/``ddq`` (n, nj) are sampled joint velocity and acceleration; jerk is their finite difference
-    (``prev_acc`` is the last acceleration of the previous block, to difference across blocks).
+    ``limits`` = (vmax, amax) to hold within relative ``tol`` (default the report's machine limits; the
+    sampler passes the plan's, i.e. after the margin). ``dq``/``ddq`` (n, nj) are sampled joint velocity
+    and acceleration; jerk is their finite difference (``prev_acc`` the last acceleration of the previous
+    block, to difference across blocks).
     """
     if s.size == 0:
         return
     report.samples += s.size
-    for what, values, limit in (("velocity", dq, report.vmax), ("acceleration", ddq, report.amax)):
+    vlim, alim = limits if limits is not None else (report.vmax, report.amax)
+    for what, values, limit in (("velocity", dq, vlim), ("acceleration", ddq, alim)):
         ratio = np.abs(values) / limit
         k, j = np.unravel_index(np.argmax(ratio), ratio.shape)
         if ratio[k, j] > 1 + tol:
             raise fail(run, file, s[k], f"actuator {report.joint_names[j]} {what} {values[k, j]:.6g} "
-                       f"exceeds its limit {limit[j]:.6g} in the sampled trajectory")
+                       f"exceeds its limit {limit[j]:.6g} (after the margin) in the sampled trajectory")
     report.max_vel = np.maximum(report.max_vel, np.abs(dq).max(axis=0))
     report.max_acc = np.maximum(report.max_acc, np.abs(ddq).max(axis=0))
     acc = ddq if prev_acc is None else np.vstack([prev_acc[None], ddq])

@@ -57,8 +57,9 @@ def sample_run(
 ) -> Iterator[SampleBlock]:
     """Yield blocks of <= ``block`` samples of ``plan`` started at global time ``t0`` (s).
 
-    With ``report`` every block is post-checked against the machine limits (raises
-    :class:`PlanningError` naming the line on a violation) and the report's maxima are updated.
+    With ``report`` every block is post-checked against the plan's limits, machine x (1 - margin),
+    within 1e-6 relative (raises :class:`PlanningError` naming the line on a violation), and the
+    report's maxima are updated.
     """
     if plan.sdd.size == 0:
         return
@@ -77,7 +78,8 @@ def sample_run(
             run = space.run
             tip = np.linalg.norm(tangent[:, linear], axis=1) * sd
             check_block(report, run, plan.file, s, sd, dq, ddq, 1.0 / rate,
-                        feed_cap=feed_caps(run, s, plan.feed_override), tip_speed=tip, prev_acc=prev_acc)
+                        feed_cap=feed_caps(run, s, plan.feed_override), tip_speed=tip, prev_acc=prev_acc,
+                        limits=(plan.vmax, plan.amax))
             prev_acc = ddq[-1]
         yield SampleBlock(k0=int(ks[0]), t=t, s=s, sd=sd, sdd=sdd, q=q, dq=dq, ddq=ddq)
 

@@ -25,7 +25,9 @@ from modpkm_cnc.planning.joint_path import JointPath, JointSpace
 class PlanOptions:
     """Planner settings (mm, s, rad; ``margin`` and ``feed_override`` are fractions)."""
 
-    margin: float = 0.02          # actuator limits are planned at (1 - margin) x the machine values
+    margin: float = 0.02          # every sample stays within (1 - margin) x the machine's vmax / amax
+    grid_slack: float = 1e-3      # planned a further (1 - grid_slack) below: room for what happens
+                                  # between gridpoints, where TOPP-RA does not hold the limits
     feed_margin: float = 2e-4     # the feed cap is planned at (1 - feed_margin) x the programmed value
     feed_override: float = 1.0    # multiplies the programmed feed cap (not rapids)
     ds_max: float = 2.0           # longest stage, mm of path
@@ -56,7 +58,7 @@ class RunPlan:
     sd: np.ndarray
     sdd: np.ndarray
     t: np.ndarray
-    vmax: np.ndarray   # planned actuator limits (after the margin), per joint
+    vmax: np.ndarray   # limits every sample of the plan respects: machine x (1 - margin), per joint
     amax: np.ndarray
     margin: float
     feed_override: float = 1.0

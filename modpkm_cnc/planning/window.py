@@ -4,6 +4,12 @@ Each window is solved with a guaranteed stop at its end; only its first part is 
 window starts from the committed speed. The next window reuses the previous window's (possibly refined)
 gridpoints and limits on the overlap, so the committed state is controllable there by construction.
 toppra's memory and time are per window, so a long run costs linear time and bounded solver memory.
+
+Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); toppra is given
+that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
+stages are checked between gridpoints (exact constant-acceleration model); offending stages are halved,
+then their limits tightened locally, and the window is solved again. If that makes the committed start
+speed uncontrollable, the previous commit is re-opened and solved together with the window.
 Units: mm of path, s, mm/s, mm/s² (joint units per s, s²).
 """
 
@@ -172,12 +178,11 @@ class _Planner:
     def __init__(self, space: JointSpace, opts: PlanOptions, file: str) -> None:
         self.space, self.opts, self.file = space, opts, file
         machine = space.machine
-        self.vtrue = np.asarray(machine.vmax, dtype=float)
-        self.atrue = np.asarray(machine.amax, dtype=float)
-        margin = effective_margin(opts)
-        self.vplan, self.aplan = self.vtrue * (1 - margin), self.atrue * (1 - margin)
-        # The planner's own check keeps half of each margin for what it cannot see between its points.
-        self.target = 1 - margin / 2
+        self.vlim, self.alim = checked_limits(machine, opts)
+        self.vplan = self.vlim * (1 - opts.grid_slack)
+        self.aplan = self.alim * (1 - opts.grid_slack)
+        # The planner's own check between gridpoints keeps half of each slack for what it cannot see.
+        self.target = 1 - opts.grid_slack / 2
         self.feed_target = 1 - opts.feed_margin / 2
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
@@ -222,7 +227,7 @@ class _Planner:
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vtrue, self.atrue,
+            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vlim, self.alim,
                                        self.feed_cap, opts.check_points_per_stage)
             ratios = np.maximum(joint / self.target, feed / self.feed_target)
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
@@ -277,27 +282,22 @@ class _Planner:
         except ToppFailure as exc:
             raise PlanningError(str(exc), file=self.file) from exc
         opts = self.opts
-        return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vplan, amax=self.aplan,
-                       margin=effective_margin(opts), feed_override=opts.feed_override, file=self.file,
+        return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vlim, amax=self.alim,
+                       margin=opts.margin, feed_override=opts.feed_override, file=self.file,
                        solves=self.solves, solved_gridpoints=self.solved, topp_seconds=self.topp_seconds)
 
 
-MIN_MARGIN = 1e-3
-
-
-def effective_margin(opts: PlanOptions) -> float:
-    """The margin actually planned with: at least ``MIN_MARGIN``, since TOPP-RA holds the limits only at
-    gridpoints and the samples in between need some room (with 0 they overshoot by ~1e-5)."""
-    return max(float(opts.margin), MIN_MARGIN)
+def checked_limits(machine, opts: PlanOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Actuator velocity and acceleration limits every sample must respect: machine x (1 - margin)."""
+    keep = 1 - float(opts.margin)
+    return np.asarray(machine.vmax, dtype=float) * keep, np.asarray(machine.amax, dtype=float) * keep
 
 
 def plan_grid(space: JointSpace, grid: np.ndarray, opts: PlanOptions, file: str = "") -> RunPlan:
     """Windowed TOPP-RA on the given gridpoints (mm, strictly increasing, from 0 to the run length)."""
     if grid.size < 2:
         z = np.zeros(1)
-        return RunPlan(space=space, s=grid[:1].copy(), sd=z, sdd=np.zeros(0), t=z.copy(),
-                       vmax=np.asarray(space.machine.vmax) * (1 - effective_margin(opts)),
-                       amax=np.asarray(space.machine.amax) * (1 - effective_margin(opts)),
-                       margin=effective_margin(opts),
-                       feed_override=opts.feed_override, file=file)
+        vlim, alim = checked_limits(space.machine, opts)
+        return RunPlan(space=space, s=grid[:1].copy(), sd=z, sdd=np.zeros(0), t=z.copy(), vmax=vlim,
+                       amax=alim, margin=opts.margin, feed_override=opts.feed_override, file=file)
     return _Planner(space, opts, file).plan(grid)
