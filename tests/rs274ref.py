@@ -767,13 +767,8 @@ class Outcome:
     detail: str = ""
     notes: tuple[str, ...] = field(default_factory=tuple)
 
-    @property
-    def failed(self) -> bool:
-        return self.status in FAILING
-
 
 STATUSES = ("match", "differ", "ours_error", "ours_crash", "rejected", "accepted_bad", "out_of_scope")
-FAILING = ("differ", "ours_error", "ours_crash", "accepted_bad")
 
 
 def evaluate(case: Case) -> Outcome:
