@@ -282,3 +282,28 @@ def test_a_label_opens_one_block_only_per_scope() -> None:
     # ... but loops re-run their own line, and each subroutine has its own labels
     ok = "o<a> sub\no1 if [1]\no1 endif\no<a> endsub\no<a> call\no<a> call\no1 if [1]\nG0 X1\no1 endif\n"
     assert xs(ok) == [1]
+
+
+def test_fanuc_style_m98_m99_subprograms() -> None:
+    # O2 runs 5 times; each run calls O1 5 times (+0.1 each) then truncates and adds 1:
+    # 0 -> 0.5 -> 1 -> 1.5 -> 2 ... -> 5. Parameters are global in Fanuc-style calls.
+    prog = ("#1=0\nM98 P2 L5\nG0 X#1\nM30\nO2\nM98 P1 L5\n#1=[FIX[#1]+1]\nM99\n"
+            "O1\n#1=[#1+0.1]\nM99\n")
+    assert xs(prog) == [pytest.approx(5.0)]
+    assert xs("M98 P7 L0\nG0 X1\nM2\nO7\nG0 X9\nM99\n") == [1]  # L0: not called
+    moves = run("G0 X1\nM99\nG0 X2\n")
+    assert [(m.kind, m.value) for m in moves][-1] == ("end", 99)  # M99 in the main program ends it
+    assert "Unable to find subprogram O3" in error_of("M98 P3\n").message
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("case", ["01-basics", "02-variables", "05-M98-loops", "07-nested-subs"])
+def test_m98_m99_match_linuxcnc_expected_traces(case: str) -> None:
+    import rs274ref as R
+
+    folder = CORPUS / "interp_tests" / "m98m99" / case
+    if not folder.is_dir():
+        pytest.skip("shared G-code corpus ../shared/gcode-corpus is absent")
+    ours = R.from_ours(R.run_ours(R.Case(case, folder / "test.ngc")))
+    ref = R.parse_trace((folder / "expected").read_text())
+    assert R.first_difference(ours, ref) is None

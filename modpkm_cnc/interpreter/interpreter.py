@@ -75,9 +75,9 @@ _M_GROUP: dict[int, int] = {
     3: 7, 4: 7, 5: 7,
     7: 8, 8: 8, 9: 8,
     48: 9, 49: 9, 50: 9, 51: 9, 52: 9, 53: 9,
+    98: 10, 99: 10,
 }
-_UNSUPPORTED_M = {19: "M19 spindle orientation", 98: "M98 subroutine call",
-                  99: "M99 subroutine return", 62: "M62 digital output", 63: "M63 digital output",
+_UNSUPPORTED_M = {19: "M19 spindle orientation", 62: "M62 digital output", 63: "M63 digital output",
                   64: "M64 digital output", 65: "M65 digital output", 66: "M66 wait on input",
                   67: "M67 analog output", 68: "M68 analog output", 70: "M70 save modal state",
                   71: "M71 invalidate modal state", 72: "M72 restore modal state",
@@ -88,6 +88,7 @@ _PLANES = {170: ("XY", 0, 1, 2, "i", "j", "k"), 180: ("XZ", 2, 0, 1, "k", "i", "
            190: ("YZ", 1, 2, 0, "j", "k", "i")}
 _COORD_INDEX = {540: 1, 550: 2, 560: 3, 570: 4, 580: 5, 590: 6, 591: 7, 592: 8, 593: 9}
 _SUB_LINE = re.compile(r"/?(?:n[\d.]*)?o(<[^>]*>|\d+)sub")
+_PROGRAM_LINE = re.compile(r"/?(?:n[\d.]*)?o(\d+)\0*$")  # Fanuc-style "O1000" (M98 target)
 
 
 @dataclass(frozen=True)
@@ -218,6 +219,9 @@ class _Source:
                     m = _SUB_LINE.match(norm)
                     if m:
                         subs.setdefault(m.group(1).strip("<>"), self.tell())
+                    m = _PROGRAM_LINE.match(norm)
+                    if m:
+                        subs.setdefault(f"#{int(m.group(1))}", self.tell())
             self.subs = subs
             self.seek(here)
         return self.subs
@@ -229,11 +233,13 @@ class _Source:
 class _Frame:
     """One subroutine call: where to return, and its open control blocks."""
 
-    __slots__ = ("source", "ret", "name", "blocks", "line")
+    __slots__ = ("source", "ret", "name", "blocks", "line", "repeats", "body")
 
     def __init__(self, source: _Source, ret: tuple[int, int] | None, name: str, line: int) -> None:
         self.source, self.ret, self.name, self.line = source, ret, name, line
         self.blocks: list[list] = []  # [kind, name, position, extra]
+        self.repeats = 0    # M98 calls: runs still to make after this one (0 for O-word calls)
+        self.body: tuple[int, int] | None = None  # M98 calls: start of the subprogram
 
 
 class _Stop(Exception):
@@ -849,6 +855,8 @@ class Interpreter:
         name, kw = ow.name, ow.keyword
         frame = self.frames[-1]
         blocks = frame.blocks
+        if kw == "":
+            return  # "O1000": a Fanuc-style program number; reached in flow, LinuxCNC runs on
         if kw == "sub":
             self.src.index_subs()
             if self.src.subs is not None and name not in self.src.subs:
@@ -970,6 +978,49 @@ class Interpreter:
                 raise self.error(f"{self.line}: duplicate O-word label - already defined in line {first}: "
                                  f"'{text}'")
             raise self.error(f"{self.line}: duplicate O-word label: '{text}' - defined in line {first}")
+
+    def _fanuc_call(self, block: Block) -> None:
+        """M98 P<program> L<repeats>: run subprogram O<program> (global parameters, as Fanuc)."""
+        words = block.words
+        p, reps = words.get("p"), words.get("l", 1.0)
+        if p is None or p < 0 or p != math.floor(p):
+            raise self.code_error(block, "m", 98, "M98 needs P with the program number of an O subprogram")
+        if reps < 0 or reps != math.floor(reps):
+            raise self.word_error(block, "l", f"L must be a repeat count, got L{reps:g}")
+        if reps == 0:
+            return
+        if len(self.frames) > self.opt.max_call_depth:
+            raise self.code_error(block, "m", 98, f"call of O{int(p)} exceeds max_call_depth="
+                                                  f"{self.opt.max_call_depth} (runaway recursion?)")
+        key = f"#{int(p)}"
+        for src in (self.src, self.main):
+            if key in src.index_subs():
+                break
+        else:
+            raise self.code_error(block, "m", 98, f"Unable to find subprogram O{int(p)} for M98 "
+                                                  f"(expected a line 'O{int(p)}' in this file)")
+        frame = _Frame(self.src, self.src.tell(), key, self.line)
+        frame.repeats, frame.body = int(reps) - 1, src.subs[key]
+        self.frames.append(frame)
+        self.src = src
+        src.seek(frame.body)
+
+    def _fanuc_return(self) -> None:
+        """M99: end of an M98 subprogram (again while L lasts); in the main program, the program end
+        (as LinuxCNC's rs274, which does not loop)."""
+        frame = self.frames[-1]
+        if frame.body is None:
+            if len(self.frames) > 1:
+                raise self.error("M99 inside an O-word subroutine (expected 'O... endsub')")
+            self.emit("end", value=99.0)
+            raise _Stop
+        if frame.repeats > 0:
+            frame.repeats -= 1
+            self._loop_back(frame.body, f"{frame.name[1:]} (M98 L)")
+            return
+        self.frames.pop()
+        self.src = frame.source
+        self.src.seek(frame.ret)
 
     def _find_sub(self, name: str) -> tuple[_Source, tuple[int, int]] | None:
         for src in (self.src, self.main):
@@ -1120,6 +1171,8 @@ class Interpreter:
                 self.tlo_shift[k] = 0.0
             end = self._end()
             self.out[:] = [replace(m, end=end) if m.kind == "tool_offset" else m for m in self.out]
+        if 10 in mgroups:
+            self._fanuc_call(block) if mgroups[10] == 98 else self._fanuc_return()
         if 4 in mgroups:
             self._stop(mgroups[4])
 
@@ -1205,12 +1258,12 @@ class Interpreter:
             raise self.word_error(block, "j", "J word with no G2, G3, G5, G5.1, G10, G76 or G87 to use it")
         if "k" in words and not arcish:
             raise self.word_error(block, "k", "K word with no G2, G3, G33, G33.1, G76, or G87 to use it")
-        if "l" in words and not (cycle or mode0 == 100):
+        if "l" in words and not (cycle or mode0 == 100 or 98 in block.m):
             raise self.word_error(block, "l", "L word with no G10, cutter compensation, canned cycle, "
                                               "digital/analog input, or NURBS code")
         if "p" in words:
             if not (mode0 in (40, 100) or groups.get(13) == 640 or motion in (20, 30, 820, 860, 880, 890)
-                    or 9 in (_M_GROUP.get(m) for m in block.m)):
+                    or any(_M_GROUP.get(m) == 9 or m == 98 for m in block.m)):
                 raise self.word_error(block, "p", _P_UNUSED)
             p = words["p"]
             if motion in (20, 30):

@@ -239,6 +239,8 @@ def _read_oword(s: str, i: int, params: ParameterSource) -> OWord:
     for kw in _O_KEYWORDS:
         if s.startswith(kw, j):
             return OWord(name, kw, j + len(kw), i, kpos)
+    if not s[j:].strip("\0") and name.isdigit():
+        return OWord(name, "", j, i, kpos)  # a bare program number: Fanuc-style subprogram (M98)
     raise ParseError(j, f"Unknown control word after O{name}: {s[j:j + 8]!r} "
                         "(expected sub, endsub, call, if, while, do, repeat, ...)")
 
