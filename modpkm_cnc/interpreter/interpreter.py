@@ -20,7 +20,7 @@ import math
 import os
 import re
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from modpkm_cnc.errors import GCodeError
@@ -1170,7 +1170,7 @@ class Interpreter:
                 self.cur[k] += self.tlo_shift[k]
                 self.tlo_shift[k] = 0.0
             end = self._end()
-            self.out[:] = [replace(m, end=end) if m.kind == "tool_offset" else m for m in self.out]
+            self.out[:] = [m._replace(end=end) if m.kind == "tool_offset" else m for m in self.out]
         if 10 in mgroups:
             self._fanuc_call(block) if mgroups[10] == 98 else self._fanuc_return()
         if 4 in mgroups:

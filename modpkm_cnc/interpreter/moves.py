@@ -8,8 +8,7 @@ the kinematics). Line numbers are 1-based physical lines of the source file.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 AXES: tuple[str, ...] = ("X", "Y", "Z", "A", "B", "C")
 
@@ -28,9 +27,11 @@ MoveKind = Literal[
 ]
 
 
-@dataclass(frozen=True, slots=True)
-class Move:
-    """One canonical move or event.
+class Move(NamedTuple):
+    """One canonical move or event (immutable).
+
+    A NamedTuple rather than a frozen dataclass: the interpreter makes one per G-code block, and a
+    tuple is about 4x cheaper to build, which is a third of the interpreter's time on CAM programs.
 
     ``end`` always holds all six axes X Y Z A B C (mm/deg, G53 frame); ``axes`` says which letters the
     program has used so far, so that a 3-axis program is not mistaken for a 6-axis one.
@@ -47,7 +48,7 @@ class Move:
     line: int
     kind: MoveKind
     end: tuple[float, float, float, float, float, float] | None = None
-    axes: frozenset[str] = field(default_factory=frozenset)
+    axes: frozenset[str] = frozenset()
     center: tuple[float, float] | None = None
     plane: Literal["XY", "XZ", "YZ"] | None = None
     turns: int = 0

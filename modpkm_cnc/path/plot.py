@@ -5,7 +5,6 @@ Matplotlib with the Agg backend (no display needed). XY projection of the tool t
 
 from __future__ import annotations
 
-import dataclasses
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -109,7 +108,7 @@ def _profiles(run: Run, a: np.ndarray, b: np.ndarray) -> list[tuple[np.ndarray, 
 
 def _exact(moves: list[Move]) -> list[Move]:
     """The programmed path: the same moves kept exactly (no blending, no G64 Q merging)."""
-    return [dataclasses.replace(m, path_mode="exact_path", q_tol=0.0) if m.kind in ("feed", "arc", "rapid")
+    return [m._replace(path_mode="exact_path", q_tol=0.0) if m.kind in ("feed", "arc", "rapid")
             else m for m in moves]
 
 
