@@ -202,13 +202,17 @@ class _Builder:
         geo = self._geometry(mv)
         if geo is None:
             return  # zero-length: no piece, and the position stays where the tool is
+        code, L, p0, dd, R, th0, om, a1, a2 = geo
+        if self.codes and (code == ROTARY) != (self.codes[-1] == ROTARY):
+            # Tip-moving <-> rotary-only is always a stop: end the candidate run here already, so that
+            # memory follows the runs, not the stretch between two events.
+            self._stop(self.lines[-1], "corner")
         if not self.lines:
             self.run_offset = tuple(mv.tool_offset)
         if not rapid:
             self.run_feed_mode = mv.feed_mode
             if not mv.feed > 0:
                 raise GCodeError(self.source, mv.line, 1, f"feed move with feed rate {mv.feed:g}")
-        code, L, p0, dd, R, th0, om, a1, a2 = geo
         self.lines.append(mv.line)
         self.rapid.append(rapid)
         self.codes.append(code)
