@@ -10,9 +10,9 @@ Same data for both: a smooth 5-joint stream (position, velocity, acceleration as
   (``{"t", "q": [...], "qd": [...], "qdd": [...]}``), zstd chunks; read back with ``json.loads`` per
   message into the same arrays.
 
-Also measured on a real ``post`` output (``gcode_samples/simultaneous5.ngc`` on biglide5, ~33 k samples):
-``verify`` (FK of every sample, path rebuild, all checks) and ``view`` (the Foxglove viewing channels at
-50 Hz: time and bytes added per sample of the stream). Times are CPU seconds of this process
+Also measured on real ``post`` outputs of the sample programs: ``verify`` (FK of every sample, path
+rebuild, all checks) and ``view`` (the Foxglove viewing channels at 50 Hz: time and bytes added per
+sample of the stream). Times are CPU seconds of this process
 (``time.process_time``, the machine is shared), medians over ``--repeat`` runs.
 """
 
@@ -42,6 +42,8 @@ from modpkm_cnc.output.viewing import add_viewing  # noqa: E402
 from modpkm_cnc.planning import post  # noqa: E402
 
 NAMES = ("q1", "q2", "q3", "q4", "q5")
+REAL = (("pocket3", "biglide3"), ("contour3", "biglide3"), ("simultaneous4", "biglide4"),
+        ("simultaneous5", "biglide5"))
 
 
 def stream(n: int, rate: float = 1000.0):
@@ -121,15 +123,20 @@ def main() -> None:
             rows.append(f"| {label} | {w / 1e3:,.0f} k | {r / 1e3:,.0f} k | {b:.1f} | "
                         f"{w / base[0]:.1f}× / {r / base[1]:.1f}× |")
 
-        program = REPO / "gcode_samples" / "simultaneous5.ngc"
-        real = folder / "real.mcap"
-        post(program, "biglide5", real)
-        samples = read_joint_stream(real).t.size
-        v = statistics.median(cpu(lambda: verify(real)) for _ in range(args.repeat))
-        viewed = folder / "viewed.mcap"
-        a = statistics.median(cpu(lambda: add_viewing(real, viewed)) for _ in range(args.repeat))
-        extra = (viewed.stat().st_size - real.stat().st_size) / samples
-        per_sample_real = real.stat().st_size / samples
+        real_rows = []
+        for name, machine in REAL:
+            real = folder / f"{name}.mcap"
+            post(REPO / "gcode_samples" / f"{name}.ngc", machine, real)
+            samples = read_joint_stream(real).t.size
+            v = statistics.median(cpu(lambda real=real: verify(real)) for _ in range(args.repeat))
+            viewed = folder / f"{name}.view.mcap"
+            a = statistics.median(cpu(lambda real=real, viewed=viewed: add_viewing(real, viewed))
+                                  for _ in range(args.repeat))
+            extra = (viewed.stat().st_size - real.stat().st_size) / samples
+            size = real.stat().st_size / samples
+            real_rows.append(f"| {name}.ngc on {machine} | {samples:,} | {size:.1f} | "
+                             f"{samples / v / 1e3:,.0f} k ({v:.2f} s) | {samples / a / 1e3:,.0f} k | "
+                             f"+{extra:.1f} |")
 
     table = [
         f"MCAP joint stream, {n:,} samples × 5 joints (q, qd, qdd float64), zstd; CPU time, median of "
@@ -139,15 +146,13 @@ def main() -> None:
         "|---|---:|---:|---:|---:|",
         *rows,
         "",
-        f"Real post output (simultaneous5.ngc on biglide5, {samples:,} samples, "
-        f"{per_sample_real:.1f} bytes/sample with attachments and metadata):",
+        "Real post outputs (`gcode_samples/`, 1 kHz): `verify` = read, FK of every sample, path rebuild, "
+        "all checks; `view` = copy + Foxglove channels at 50 Hz.",
         "",
-        "| operation | samples/s | notes |",
-        "|---|---:|---|",
-        f"| `verify` (read, FK of every sample, path rebuild, all checks) | {samples / v / 1e3:,.0f} k | "
-        f"{v:.2f} s CPU |",
-        f"| `view` (copy + Foxglove channels at 50 Hz) | {samples / a / 1e3:,.0f} k | "
-        f"+{extra:.1f} bytes per stream sample |",
+        "| program | samples | bytes/sample (file) | verify samples/s (CPU) | view samples/s "
+        "| view bytes/sample |",
+        "|---|---:|---:|---:|---:|---:|",
+        *real_rows,
     ]
     text = "\n".join(table) + "\n"
     print(text)
