@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import re
 import statistics
 import sys
 import time
@@ -114,19 +115,25 @@ def corpus_deviation() -> list[tuple[str, int, float, float, float]]:
 
     rows = []
     for p in sorted(itertools.chain((CORPUS / "cam3").glob("*"), (CORPUS / "cam45").glob("*"))):
+        axes, name = AXES, p.name
         try:
-            moves = list(interpret(p))
-            runs = [x for x in build_path(moves, axes=AXES, options=OPT) if isinstance(x, Run)]
+            if p.name.startswith(("boat-", "impeller-")):
+                # LinuxCNC's TCP demos: drop the kinematics-switching user M-codes, use X Y Z A B C.
+                axes, name = AXES + ("C",), f"{p.name} (M428 dropped, XYZABC)"
+                moves = list(interpret(p, text=re.sub(r"(?i)\bM4(2[89]|30)\b", "", p.read_text())))
+            else:
+                moves = list(interpret(p))
+            runs = [x for x in build_path(moves, axes=axes, options=OPT) if isinstance(x, Run)]
         except ModpkmError:
             continue
-        segs = programmed(list(merge_naive_cam(moves, (0.0,) * 6)), axes=AXES)
-        ref = Reference(segs, AXES, OPT.path_tolerance, OPT.orientation_tolerance)
+        segs = programmed(list(merge_naive_cam(moves, (0.0,) * 6)), axes=axes)
+        ref = Reference(segs, axes, OPT.path_tolerance, OPT.orientation_tolerance)
         lines, tip, rot = blend_deviations(runs, ref, samples=64, limit=2000, with_lines=True)
         ptol = {m.line: (m.p_tol or OPT.path_tolerance) for m in moves if m.kind in ("feed", "arc", "rapid")}
         allowed = np.array([ptol[ln] for ln in lines])
         nb = sum(r.kinds.count("blend") for r in runs)
         k = int(np.argmax(tip / allowed)) if len(tip) else 0
-        rows.append((p.name, nb, float(tip[k]) if len(tip) else 0.0,
+        rows.append((name, nb, float(tip[k]) if len(tip) else 0.0,
                      float(allowed[k]) if len(tip) else OPT.path_tolerance,
                      float(rot.max()) if len(rot) else 0.0))
     return rows

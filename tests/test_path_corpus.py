@@ -69,3 +69,38 @@ def test_corpus_is_found_or_skipped_cleanly():
     if not CORPUS.is_dir():
         pytest.skip("../shared/gcode-corpus is absent")
     assert PROGRAMS
+
+
+TCP = [p for p in PROGRAMS if p.name.startswith(("boat-", "impeller-"))]
+
+
+@pytest.mark.corpus
+@pytest.mark.slow
+@pytest.mark.parametrize("path", TCP, ids=[p.name for p in TCP])
+def test_corpus_5axis_tcp_program_inverse_time(path):
+    """LinuxCNC's 5-axis TCP demos (G93 inverse time, A/B + C): their M428/M429 are user M-codes that
+    switch LinuxCNC's kinematics; dropped in memory, the rest is checked on an XYZABC axis set."""
+    import re
+
+    from modpkm_cnc.interpreter import interpret
+
+    text = re.sub(r"(?i)\bM4(2[89]|30)\b", "", path.read_text())
+    try:
+        moves = list(interpret(path, text=text))
+    except GCodeError as exc:
+        pytest.skip(f"interpreter rejects it: {exc}")
+    axes = ("X", "Y", "Z", "A", "B", "C")
+    out = list(build_path(moves, axes=axes, options=PathOptions(path_tolerance=P, orientation_tolerance=OT)))
+    runs = [x for x in out if isinstance(x, Run)]
+    assert any(r.feed_mode == "inverse_time" for r in runs)
+    segs = programmed(moves, axes=axes)
+    ref = Reference(segs, axes, P, OT)
+    lines, tip, rot = blend_deviations(runs, ref, samples=64, limit=300, with_lines=True)
+    assert tip.size and rot.max() > 0  # real 5-axis corners were blended
+    allowed = np.array([{m.line: m.p_tol or P for m in moves}[ln] for ln in lines])
+    assert np.all(tip <= allowed * (1 + 1e-3)) and np.all(rot <= OT * (1 + 1e-3))
+    for r in runs:
+        check_continuity(r)
+        if r.feed_mode == "inverse_time":
+            lim = r.speed_limit(np.linspace(0, r.length, 200))
+            assert np.all(np.isfinite(lim) | r.rapid[r.piece_index(np.linspace(0, r.length, 200))])
