@@ -90,7 +90,6 @@ def classify(base: CircLin, L: np.ndarray, rot_only: np.ndarray, exact_path: np.
     kind[stop | rev] = STOP
     reason[stop] = 2
     reason[rev] = 3
-    kind[~stop & ~rev & ~ro & ~exact & smooth] = SMOOTH
     cand = np.flatnonzero(~stop & ~rev & ~ro & ~exact & ~smooth)
     if cand.size == 0:
         return Junctions(kind, reason, d)

@@ -60,11 +60,6 @@ class CircLin:
                        self.a1, self.a2)
 
 
-def concat_circlin(parts: list[CircLin]) -> CircLin:
-    return CircLin(*(np.concatenate([getattr(p, f) for p in parts])
-                     for f in ("P0", "D", "R", "th0", "om", "a1", "a2")))
-
-
 def circlin_eval(c: CircLin, u: np.ndarray, order: int) -> np.ndarray:
     """Pose (order 0) or its derivative d^order/du^order, row i for piece i at local parameter u[i]."""
     k = u.shape[0]

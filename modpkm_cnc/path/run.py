@@ -114,6 +114,3 @@ class Run:
             tip = self.evaluate(s[pt], 1)[:, list(self.tip_cols)]
             cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
         return cap
-
-    def pose_at_end(self) -> np.ndarray:
-        return self.evaluate(np.array([self.length]))[0]
