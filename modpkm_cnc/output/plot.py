@@ -33,8 +33,11 @@ def figure(rp: Replayed, verdict: Verification | None = None):
     rec, mach = rp.rec, rp.rec.machine
     rate = rec.servo_rate
     t, q = rec.t, rec.q
-    vel = np.gradient(q, 1.0 / rate, axis=0) if len(t) > 1 else np.zeros_like(q)
-    acc = np.gradient(vel, 1.0 / rate, axis=0) if len(t) > 2 else np.zeros_like(q)
+    # the same differences as verify: (q[k+1] - q[k])·rate and (q[k+1] - 2 q[k] + q[k-1])·rate²
+    vel = np.zeros_like(q)
+    vel[:-1] = np.diff(q, axis=0) * rate
+    acc = np.zeros_like(q)
+    acc[1:-1] = (q[2:] - 2.0 * q[1:-1] + q[:-2]) * rate**2
     lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
     tip = rp.poses[:, lin]
     speed = np.concatenate([[0.0], np.linalg.norm(np.diff(tip, axis=0), axis=1) * rate])
