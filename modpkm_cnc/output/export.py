@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import ModpkmError
 from modpkm_cnc.output.verify import PathMap, Recording, load, rebuild_runs, tool_poses
@@ -223,8 +224,6 @@ def replay_gcode(rec: Recording, text: str, name: str = "<joint program>") -> Re
     runs = rebuild_runs(rec)
     poses, _, pmap = tool_poses(rec, runs)
     # Seed each point's FK with the pose of the nearest stream sample in joint space.
-    from scipy.spatial import cKDTree
-
     _, near = cKDTree(rec.q).query(q)
     lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
     dev = 0.0

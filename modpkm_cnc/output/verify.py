@@ -16,6 +16,7 @@ import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcap.exceptions import McapError
@@ -25,6 +26,9 @@ from scipy.spatial import cKDTree
 from modpkm_cnc.errors import KinematicsError, ModpkmError
 from modpkm_cnc.output.mcap_reader import iter_joint_batches, read_attachments, read_metadata
 from modpkm_cnc.output.mcap_writer import JOB_METADATA, JOINT_TOPIC, SUMMARY_METADATA
+
+if TYPE_CHECKING:
+    from modpkm_cnc.kinematics import Machine
 
 TIP_BOUND = 1e-3      # mm: the samples must lie on the rebuilt (already blended) path up to numerics
 ANGLE_BOUND = 1e-3    # deg
@@ -55,7 +59,7 @@ class Recording:
     qdd: np.ndarray
     job: dict
     summary: dict
-    machine: object
+    machine: Machine
     machine_file: str
     program_name: str
     program: str
