@@ -202,3 +202,32 @@ def test_malformed_metadata_is_unreadable_not_a_traceback(tmp_path, capsys):
     bad = rewrite(posted(), tmp_path / "options.mcap", metadata=break_options)
     assert main(["verify", str(bad)]) == 2
     assert "malformed" in capsys.readouterr().err
+
+
+def test_nearest_points_match_a_brute_force_reference():
+    """PathMap.locate against the minimum over a 2 µm sampling of the same path (3 axes)."""
+    from scipy.spatial import cKDTree
+
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.output.verify import PathMap
+    from modpkm_cnc.path import PathOptions, Run, build_path
+
+    runs = [r for r in build_path(interpret("p.ngc", text=THREE_AXIS), axes=("X", "Y", "Z"),
+                                  options=PathOptions(path_tolerance=0.005)) if isinstance(r, Run)]
+    origin = np.array([1.0, 2.0, 3.0])
+    pmap = PathMap(runs, origin, ("X", "Y", "Z"), 1.0)
+    dense = np.concatenate([r.evaluate(np.linspace(0, r.length, int(r.length / 0.002) + 2)) + origin
+                            for r in runs])
+    rng = np.random.default_rng(7)
+    base = dense[rng.integers(0, len(dense), 400)]
+    poses = base + rng.normal(scale=0.2, size=base.shape)  # within about half a millimetre of the path
+    loc = pmap.locate(poses)
+    got = np.linalg.norm(loc.error, axis=1)
+    ref, _ = cKDTree(dense).query(poses)
+    assert np.all(got <= ref + 1e-9)            # never farther than a point of the path
+    # and as near as the sampling can tell: its nearest point is within one spacing along the path
+    assert np.all(ref <= np.sqrt(got**2 + 0.002**2) + 1e-8)
+    # the located parameters reproduce the located points
+    for i, r in enumerate(runs):
+        sel = loc.run == i
+        np.testing.assert_allclose(r.evaluate(loc.s[sel]) + origin - poses[sel], loc.error[sel], atol=1e-12)
