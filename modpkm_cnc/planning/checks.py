@@ -108,18 +108,23 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int):
-    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each)."""
-    f = np.arange(1, points + 1) / (points + 1)
+def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int, clustered: bool = False):
+    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each).
+
+    ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
+    that ends on an active limit peaks.
+    """
+    k = np.arange(1, points + 1)
+    f = 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
     ds = np.diff(s)
     sp = (s[:-1, None] + ds[:, None] * f).ravel()
     x = np.maximum((sd[:-1, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
     return sp, x
 
 
-def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int) -> np.ndarray:
+def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int, clustered: bool = False) -> np.ndarray:
     n = s.size - 1
-    sp, x = _interior(s, sd, sdd, points)
+    sp, x = _interior(s, sd, sdd, points, clustered)
     u = np.repeat(sdd, points)
     _, dq, ddq = space.derivatives(sp)
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
@@ -127,25 +132,39 @@ def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int) -> np.ndarray:
     return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
 
 
+def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
+    """Worst ratio per stage at its two gridpoints (start: right values, end: left limits)."""
+    dq, ddq, dq_left, ddq_left = ends
+    x = sd**2
+
+    def ratio(d1, d2, xx, u):
+        vel = np.abs(d1) * np.sqrt(xx)[:, None] / vmax
+        return np.maximum(vel, np.abs(d2 * xx[:, None] + d1 * u[:, None]) / amax).max(axis=1)
+
+    return np.maximum(ratio(dq[:-1], ddq[:-1], x[:-1], sdd), ratio(dq_left[1:], ddq_left[1:], x[1:], sdd))
+
+
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
-    near_points: int = 9,
+    near_points: int = 9, ends: tuple | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
     Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. Stages whose ratio
-    at ``points`` points exceeds ``near`` are looked at again on ``near_points`` points (the peak
-    between two check points is what the samples would find). ``feed_cap(s)`` gives the cap on ṡ
-    (mm/s, inf on rapids); it is cheap and can vary fast inside a blend, so it gets more points.
+    at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
+    ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
+    starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
+    on rapids); it is cheap and can vary fast inside a blend, so it gets more points.
     """
     joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points)
-    close = np.flatnonzero(joint > near)
+    at_ends = joint if ends is None else np.maximum(joint, _end_ratios(sd, sdd, vmax, amax, ends))
+    close = np.flatnonzero(at_ends > near)
     if close.size:
         # the close stages side by side as one grid; every other stage of it is a real one
         edges = np.column_stack([close, close + 1]).ravel()
         dense = _joint_ratios(space, s[edges], sd[edges], sdd[np.repeat(close, 2)[:-1]],
-                              vmax, amax, near_points)[::2]
+                              vmax, amax, near_points, clustered=True)[::2]
         joint[close] = np.maximum(joint[close], dense)
     n = s.size - 1
     sp, x = _interior(s, sd, sdd, feed_points)

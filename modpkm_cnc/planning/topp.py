@@ -16,7 +16,6 @@ import numpy as np
 from toppra.algorithm import TOPPRA
 from toppra.algorithm.algorithm import ParameterizationReturnCode
 from toppra.constraint import DiscretizationType, LinearConstraint
-from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 
 from modpkm_cnc.planning.joint_path import JointPath, JointSpace
 
@@ -33,6 +32,7 @@ class PlanOptions:
     ds_max: float = 2.0           # longest stage, mm of path
     dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
     min_stages_per_piece: int = 1
+    min_stages_per_blend: int = 3  # blends: q'' rises and falls inside them; fewer cost re-solves later
     min_stages_per_run: int = 32  # short runs are all acceleration: a coarse grid would cost ~1 % of time
     max_stages_per_piece: int = 20_000
     window_stages: int = 600      # stages committed per window
@@ -87,27 +87,35 @@ class ToppFailure(Exception):
 class _ActuatorConstraint(LinearConstraint):
     """|q'u + q''x| <= amax and x <= xcap, from arrays already evaluated at the gridpoints.
 
-    Interpolation scheme (the constraint of stage i also holds at s_{i+1}); ``xcap`` combines the
-    actuator velocity limits and the feed cap (collocation: it is a bound on x at each gridpoint).
-    Rows are divided by their (possibly locally tightened) limit so that F and g are the same at every
-    gridpoint: the seidel wrapper silently returns zero speeds for per-gridpoint F.
+    Interpolation scheme: the constraint of stage i holds at s_i and at s_{i+1}. At its end the stage
+    sees the left limits q'(s_{i+1}⁻), q''(s_{i+1}⁻) (``dq_left``, ``ddq_left``): on a piece break
+    q'' jumps, and toppra's own converter would use the next piece's values there. ``xcap`` combines
+    the actuator velocity limits and the feed cap (a bound on x at each gridpoint). Rows are divided by
+    their (possibly locally tightened) limit so that F and g are the same at every gridpoint: the seidel
+    wrapper silently returns zero speeds for per-gridpoint F.
     """
 
-    def __init__(self, dq: np.ndarray, ddq: np.ndarray, amax: np.ndarray, xcap: np.ndarray) -> None:
+    def __init__(self, dq, ddq, dq_left, ddq_left, amax, xcap) -> None:
         super().__init__()
-        self._a, self._b, self._xcap = dq / amax, ddq / amax, xcap
+        self._a, self._b = dq / amax, ddq / amax
+        self._a_left, self._b_left = dq_left / amax, ddq_left / amax
+        self._xcap = xcap
         self.set_discretization_type(DiscretizationType.Interpolation)
         self.identical = True
 
     def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
         n, dof = self._a.shape
+        delta = np.diff(gridpoints)[:, None]
+        # row i: stage i at its start (u, x_i) and at its end (x_{i+1} = x_i + 2·Δ_i·u)
+        a = np.hstack([self._a, self._a])
+        b = np.hstack([self._b, self._b])
+        a[:-1, dof:] = self._a_left[1:] + 2 * delta * self._b_left[1:]
+        b[:-1, dof:] = self._b_left[1:]
         eye = np.eye(dof)
-        a, b, c, F, g, _, _ = canlinear_colloc_to_interpolate(
-            self._a, self._b, np.zeros_like(self._a), np.vstack([eye, -eye]), np.ones(2 * dof), None, None,
-            gridpoints, identical=True,
-        )
-        # toppra expects (..., ubound, xbound); its converter's argument order is the other way round.
-        return a, b, c, F, g, None, np.column_stack([np.zeros(n), self._xcap])
+        one = np.vstack([eye, -eye])
+        F = np.block([[one, np.zeros_like(one)], [np.zeros_like(one), one]])
+        xbound = np.column_stack([np.zeros(n), self._xcap])
+        return a, b, np.zeros_like(a), F, np.ones(4 * dof), None, xbound  # (..., ubound, xbound)
 
 
 class _ExactTOPPRA(TOPPRA):
@@ -177,12 +185,16 @@ def speed_caps(dq: np.ndarray, vmax: np.ndarray, feed_cap: np.ndarray) -> np.nda
 def solve_stages(
     space: JointSpace, s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, xcap: np.ndarray, sd_start: float, sd_end: float = 0.0,
+    dq_left: np.ndarray | None = None, ddq_left: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` to ``sd_end`` (mm/s).
 
-    ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s``; ``amax`` (N+1, nj) or (nj,) the acceleration
-    limit, ``xcap`` (N+1,) the bound on ṡ² from :func:`speed_caps`.
+    ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s`` (``*_left``: their left limits, different on
+    piece breaks; default the same); ``amax`` (N+1, nj) or (nj,) the acceleration limit, ``xcap``
+    (N+1,) the bound on ṡ² from :func:`speed_caps`.
     """
+    dq_left = dq if dq_left is None else dq_left
+    ddq_left = ddq if ddq_left is None else ddq_left
     finite = xcap[np.isfinite(xcap)]
     if finite.size == 0 or finite.max() <= 0:
         raise ToppFailure("no finite speed bound on this stretch")
@@ -196,7 +208,8 @@ def solve_stages(
     sigma[-1] = float(stages)
     amax = np.broadcast_to(amax, dq.shape)
     # sigma and tau scaling: dq/dsigma = Ls·dq/ds, limits per tau: a·Ts², x_sigma = ṡ²·(Ts/Ls)².
-    constraint = _ActuatorConstraint(dq * ls, ddq * ls**2, amax * ts**2, np.minimum(xcap / vref**2, 1e8))
+    constraint = _ActuatorConstraint(dq * ls, ddq * ls**2, dq_left * ls, ddq_left * ls**2, amax * ts**2,
+                                     np.minimum(xcap / vref**2, 1e8))
     algo = _ExactTOPPRA([constraint], JointPath(space, s[0], s[-1], ls, sigma[-1]), gridpoints=sigma,
                         solver_wrapper="seidel")
     xs = algo.solve((sd_start / vref) ** 2, (sd_end / vref) ** 2)

@@ -64,6 +64,10 @@ def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
         n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
+    kinds, index = getattr(space.run, "kinds", None), getattr(space.run, "piece_index", None)
+    if kinds is not None and index is not None:
+        blend = np.array([k == "blend" for k in kinds])[index(0.5 * (b[:-1] + b[1:]))]
+        counts[blend] = np.maximum(counts[blend], opts.min_stages_per_blend)
     grid = subdivide(b, counts)
     return np.union1d(grid, _end_grading(space, grid, opts))
 
@@ -94,50 +98,67 @@ def _end_grading(space: JointSpace, grid: np.ndarray, opts: PlanOptions) -> np.n
 
 @dataclass
 class _Window:
-    """Gridpoints of the current window with their arrays (all (n,) or (n, nj))."""
+    """Gridpoints of the current window with their arrays (all (n,) or (n, nj)).
+
+    ``dq_left``/``ddq_left`` are the left limits (the previous piece's values on a piece break);
+    ``feed`` is the lower of the two sides' caps there.
+    """
 
     s: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
+    dq_left: np.ndarray
+    ddq_left: np.ndarray
     feed: np.ndarray
     tight: np.ndarray  # local factor on the limits, 1 unless a refinement tightened it
 
-    def take(self, sl: slice) -> _Window:
-        return _Window(self.s[sl], self.dq[sl], self.ddq[sl], self.feed[sl], self.tight[sl])
+    def fields(self) -> tuple[np.ndarray, ...]:
+        return (self.s, self.dq, self.ddq, self.dq_left, self.ddq_left, self.feed, self.tight)
+
+    def take(self, sl) -> _Window:
+        return _Window(*(x[sl] for x in self.fields()))
 
     @staticmethod
     def join(a: _Window | None, b: _Window) -> _Window:
         if a is None:
             return b
-        return _Window(*(np.concatenate([x, y]) for x, y in zip(
-            (a.s, a.dq, a.ddq, a.feed, a.tight), (b.s, b.dq, b.ddq, b.feed, b.tight), strict=True)))
+        return _Window(*(np.concatenate([x, y]) for x, y in zip(a.fields(), b.fields(), strict=True)))
 
 
-def _window_arrays(space: JointSpace, s: np.ndarray, override: float) -> _Window:
+def _window_arrays(space: JointSpace, s: np.ndarray, override: float, breaks: np.ndarray) -> _Window:
     _, dq, ddq = space.derivatives(s)
-    # A gridpoint on a piece break belongs to both pieces: take the lower of the two feed caps.
-    before = np.maximum(s - 1e-9 * max(space.length, 1.0), 0.0)
-    feed = np.minimum(feed_caps(space.run, s, override), feed_caps(space.run, before, override))
-    return _Window(s, dq, ddq, feed, np.ones(s.size))
+    dq_left, ddq_left = dq.copy(), ddq.copy()
+    feed = feed_caps(space.run, s, override)
+    on_break = np.flatnonzero(np.isin(s, breaks[1:-1]))
+    if on_break.size:
+        # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too.
+        before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
+        _, dq_left[on_break], ddq_left[on_break] = space.derivatives(before)
+        feed[on_break] = np.minimum(feed[on_break], feed_caps(space.run, before, override))
+    return _Window(s, dq, ddq, dq_left, ddq_left, feed, np.ones(s.size))
 
 
-def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float) -> _Window:
-    mids = _window_arrays(space, 0.5 * (w.s[stages] + w.s[stages + 1]), override)
-    mids.tight = np.minimum(w.tight[stages], w.tight[stages + 1])
+def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float,
+                      parts: int = 4) -> _Window:
+    """Split each of ``stages`` into ``parts`` equal stages (one halving rarely suffices: each re-solve
+    costs the whole window)."""
+    f = np.arange(1, parts) / parts
+    lo, hi = w.s[stages][:, None], w.s[stages + 1][:, None]
+    mids = _window_arrays(space, (lo + (hi - lo) * f).ravel(), override, np.zeros(0))
+    mids.tight = np.repeat(np.minimum(w.tight[stages], w.tight[stages + 1]), parts - 1)
     merged = _Window.join(w, mids)
     order = np.argsort(merged.s, kind="stable")
     return merged.take(order)
 
 
-def _braking_distance(w: _Window, vmax: np.ndarray, amax: np.ndarray) -> float:
-    """Rough distance (mm) to stop from the window's top speed at its weakest path deceleration."""
+def _braking_reach(w: _Window, vmax: np.ndarray, amax: np.ndarray, factor: float) -> np.ndarray:
+    """For each gridpoint, s plus ``factor`` x the distance (mm) to stop from its top speed at its local
+    path deceleration, accumulated (cummax): a point can be committed once the window extends past it."""
     xcap = speed_caps(w.dq, vmax, w.feed)
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"):
         decel = np.min(amax / np.abs(w.dq), axis=1)
-    xcap, decel = xcap[np.isfinite(xcap)], decel[np.isfinite(decel)]
-    if xcap.size == 0 or decel.size == 0:
-        return 0.0
-    return float(np.max(xcap) / (2 * np.min(decel)))
+        distance = np.where(np.isfinite(xcap) & (decel > 0), xcap / (2 * decel), 0.0)
+    return np.maximum.accumulate(w.s + factor * distance)
 
 
 def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = None, file: str = "") -> RunPlan:
@@ -186,6 +207,7 @@ class _Planner:
         self.feed_target = 1 - opts.feed_margin / 2
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
+        self.breaks = piece_breaks(space.run)
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -200,11 +222,12 @@ class _Planner:
         extra = max(opts.window_stages + max(opts.window_stages // 8, 16) - held, 16)
         while True:
             stop = min(grid.size, g + extra)
-            w = _Window.join(carry, _window_arrays(self.space, grid[g:stop], opts.feed_override))
+            w = _Window.join(carry, _window_arrays(self.space, grid[g:stop], opts.feed_override,
+                                                   self.breaks))
             if stop == grid.size:
                 return w, stop, w.s.size - 1
-            reach = w.s[-1] - opts.lookahead_factor * _braking_distance(w, self.vplan, self.aplan)
-            c = int(np.searchsorted(w.s, reach, side="right")) - 1
+            reach = _braking_reach(w, self.vplan, self.aplan, opts.lookahead_factor)
+            c = int(np.searchsorted(reach, w.s[-1], side="right")) - 1
             if c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
                 return w, stop, max(min(c, opts.window_stages), 1)
             extra *= 2
@@ -214,11 +237,13 @@ class _Planner:
         opts, space = self.opts, self.space
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
-            xcap = speed_caps(w.dq, self.vplan * tight, w.feed * (1 - opts.feed_margin) * w.tight)
+            feed = w.feed * (1 - opts.feed_margin) * w.tight
+            xcap = np.minimum(speed_caps(w.dq, self.vplan * tight, feed),
+                              speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
             try:
                 sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, self.vplan * tight, self.aplan * tight,
-                                       xcap, sd0)
+                                       xcap, sd0, dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable from exc
@@ -227,8 +252,10 @@ class _Planner:
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            joint, feed = stage_ratios(space, w.s[:c + 1], sd[:c + 1], sdd[:c], self.vlim, self.alim,
-                                       self.feed_cap, opts.check_points_per_stage)
+            sl = slice(0, c + 1)
+            joint, feed = stage_ratios(space, w.s[sl], sd[sl], sdd[:c], self.vlim, self.alim,
+                                       self.feed_cap, opts.check_points_per_stage,
+                                       ends=(w.dq[sl], w.ddq[sl], w.dq_left[sl], w.ddq_left[sl]))
             ratios = np.maximum(joint / self.target, feed / self.feed_target)
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
