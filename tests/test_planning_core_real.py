@@ -7,6 +7,8 @@ numpy, not toppra.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -17,7 +19,7 @@ kinematics = pytest.importorskip("modpkm_cnc.kinematics")
 path = pytest.importorskip("modpkm_cnc.path")
 
 from modpkm_cnc.planning.joint_path import JointSpace  # noqa: E402
-from modpkm_cnc.planning.sampling import sample_run, verify_run  # noqa: E402
+from modpkm_cnc.planning.sampling import new_report, sample_run, verify_run  # noqa: E402
 from modpkm_cnc.planning.topp import PlanOptions  # noqa: E402
 from modpkm_cnc.planning.window import feed_caps, plan_run  # noqa: E402
 
@@ -206,3 +208,31 @@ def test_random_programs_plan_within_limits_windowed_as_single(name, seed, margi
 @pytest.mark.parametrize("seed", range(6))
 def test_random_programs_on_every_machine(name, seed):
     _check_random_program(name, seed, (0.0, 0.02, 0.005)[seed % 3])
+
+
+CORPUS = Path(__file__).resolve().parents[1] / ".." / "shared" / "gcode-corpus"
+
+
+@pytest.mark.corpus
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["cam3/fusion_3018_adaptive_slot.nc", "cam3/camotics_tpl_engrave.ngc"])
+def test_corpus_programs_plan_and_sample_within_limits(name):
+    source = CORPUS / name
+    if not source.is_file():
+        pytest.skip("shared G-code corpus not available")
+    interpreter = pytest.importorskip("modpkm_cnc.interpreter")
+    m = kinematics.load_machine("biglide3")
+    origin = np.array([(lo + hi) / 2 if a in "XYZ" else 0.0
+                       for a, lo, hi in zip(m.axes, m.workspace_lo, m.workspace_hi, strict=True)])
+    report, t0, runs = new_report(m), 0.0, 0
+    items = path.build_path(interpreter.interpret(source), axes=m.axes, options=path.PathOptions(),
+                            source=str(source))
+    for run in (r for r in items if isinstance(r, path.Run)):
+        plan = plan_run(run, m, origin, file=str(source))
+        for _ in sample_run(plan, 1000.0, t0=t0, report=report):
+            pass
+        t0 += plan.duration
+        runs += 1
+    assert runs > 0 and report.samples >= int(t0 * 1000) - runs
+    assert report.vel_ratio <= 0.98 * (1 + 1e-6) and report.acc_ratio <= 0.98 * (1 + 1e-6)
+    assert report.max_feed_ratio <= 1 + 1e-6
