@@ -127,6 +127,11 @@ class JointStreamWriter:
         if not self._finished:
             self.abort()
 
+    @property
+    def mcap(self) -> Writer:
+        """The underlying MCAP writer, for extra channels (the Foxglove viewing channels)."""
+        return self._writer
+
     def attach(self, name: str, data: bytes | str, media_type: str = "text/plain") -> None:
         """Embed a file verbatim (the machine file, the program)."""
         raw = data.encode() if isinstance(data, str) else data

@@ -480,12 +480,13 @@ def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap)
     mach = rec.machine
     lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
     rot = [i for i, a in enumerate(mach.axes) if a in _ROTARY]
-    tip = np.linalg.norm(loc.error[:, lin], axis=1)
+    tool_move = _tool_move_mask(rec)  # not on the path by design: checked as joint lines instead
+    tip = np.where(tool_move, 0.0, np.linalg.norm(loc.error[:, lin], axis=1))
     i = int(np.argmax(tip))
     out = [Check("tool tip on the commanded path", float(tip[i]), TIP_BOUND, "mm", bool(tip[i] <= TIP_BOUND),
                  _at(rec, i), f"{len(pmap.runs)} runs rebuilt from the attached program")]
     if rot:
-        ang = np.abs(loc.error[:, rot]).max(axis=1)
+        ang = np.where(tool_move, 0.0, np.abs(loc.error[:, rot]).max(axis=1))
         i = int(np.argmax(ang))
         out.append(Check("tool orientation on the commanded path", float(ang[i]), ANGLE_BOUND, "deg",
                          bool(ang[i] <= ANGLE_BOUND), _at(rec, i)))
@@ -499,11 +500,38 @@ def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap)
             allowed[fast] = np.maximum(_any_pass_feed(pmap, poses[fast], override),
                                        _any_pass_feed(pmap, poses[fast + 1], override))
         ratio = np.where(speed > 1e-6, speed / np.where(allowed > 0, allowed, 1e-300), 0.0)
+        ratio[tool_move[1:] | tool_move[:-1]] = 0.0
         i = int(np.argmax(ratio))
         out.append(Check("tool-tip speed / programmed feed", float(ratio[i]), 1.0 + FEED_SLACK, "",
                          bool(ratio[i] <= 1.0 + FEED_SLACK), _at(rec, i),
                          f"{speed[i]:.4g} mm/s at a feed of {allowed[i] * 60:.6g} mm/min"))
+    out.append(_tool_move_check(rec))
     return out
+
+
+def _tool_move_mask(rec: Recording) -> np.ndarray:
+    """Samples inside a recorded tool-length move (post's synchronised joint line between two runs)."""
+    mask = np.zeros(rec.t.size, dtype=bool)
+    for t0, t1, _line in rec.summary.get("tool_moves", ()):
+        mask |= (rec.t > float(t0)) & (rec.t < float(t1))
+    return mask
+
+
+def _tool_move_check(rec: Recording) -> Check:
+    """Each tool-length move must be what post says it is: a straight line in joint space between two
+    rests, so that listing an interval there cannot hide a detour from the path check."""
+    worst, where, moves = 0.0, "", rec.summary.get("tool_moves", ())
+    for t0, t1, line in moves:
+        seg = rec.q[(rec.t > float(t0)) & (rec.t < float(t1))]
+        if len(seg) < 3:  # two samples or fewer always lie on a line (and the limit checks see them)
+            continue
+        q0, d = seg[0], seg[-1] - seg[0]
+        u = (seg - q0) @ d / max(float(d @ d), 1e-300)
+        off = float(np.max(np.linalg.norm(seg - q0 - u[:, None] * d, axis=1)))
+        if off > worst:
+            worst, where = off, f"line {line}, t = {t0:.4f} .. {t1:.4f} s"
+    return Check("tool-length moves are joint lines between rests", worst, 1e-6, "mm", worst <= 1e-6, where,
+                 f"{len(moves)} move(s)")
 
 
 def _any_pass_feed(pmap: PathMap, poses: np.ndarray, override: float) -> np.ndarray:

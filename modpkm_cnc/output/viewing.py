@@ -255,10 +255,14 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
 
 
 def _copy_messages(reader, writer: Writer) -> None:
-    """Every schema, channel and message of ``reader`` into ``writer`` (ids remapped)."""
+    """Every schema, channel and message of ``reader`` into ``writer`` (ids remapped), except the
+    viewing channels, which are written anew (post already writes them)."""
     schemas: dict[int, int] = {}
     channels: dict[int, int] = {}
+    viewing = {JOINT_STATES_TOPIC, TOOL_POSE_TOPIC, TF_TOPIC, PATH_TOPIC, LOG_TOPIC}
     for schema, channel, message in reader.iter_messages(log_time_order=False):
+        if channel.topic in viewing:
+            continue
         if schema is not None and schema.id not in schemas:
             schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
         if channel.id not in channels:

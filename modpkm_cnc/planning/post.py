@@ -26,8 +26,10 @@ import numpy as np
 
 from modpkm_cnc.errors import Cancelled, GCodeError, KinematicsError, PlanningError
 from modpkm_cnc.output import JointStreamWriter
+from modpkm_cnc.output.viewing import ViewingChannels
 from modpkm_cnc.planning.sampling import new_report, sample_run
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
+from modpkm_cnc.planning.transition import check_joint_move, joint_move, sample_joint_move
 from modpkm_cnc.planning.window import plan_run
 
 if TYPE_CHECKING:
@@ -129,6 +131,8 @@ class PostSummary:
     path_length_mm: float   # sum of the runs' path parameter lengths
     origin: tuple[float, ...]  # program zero in M, per machine axis (mm, deg)
     compute_time_s: float
+    # (start s, end s, G-code line) of each synchronised joint move to a new tool length's start pose
+    tool_moves: tuple[tuple[float, float, int], ...] = ()
 
     def to_dict(self) -> dict:
         """JSON-able form (nested dicts and lists)."""
@@ -216,8 +220,8 @@ class _Clock:
     """The global servo clock: emits hold samples so that the stream has every tick exactly once, and
     keeps the peaks of what it wrote (|q̇|, |q̈| and the jerk |Δq̈|/Δt across every boundary)."""
 
-    def __init__(self, writer: JointStreamWriter, rate: float, joints: int) -> None:
-        self.writer, self.rate = writer, rate
+    def __init__(self, writer: JointStreamWriter, view: ViewingChannels, rate: float, joints: int) -> None:
+        self.writer, self.view, self.rate = writer, view, rate
         self.next_k = 0        # next tick to write
         self.q: np.ndarray | None = None  # position held between runs
         self.max_vel, self.max_acc, self.max_jerk = np.zeros(joints), np.zeros(joints), np.zeros(joints)
@@ -225,6 +229,7 @@ class _Clock:
 
     def _emit(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         self.writer.write(t, q, qd, qdd)
+        self.view.write(t, q, qd, qdd)
         self.max_vel = np.maximum(self.max_vel, np.abs(qd).max(axis=0))
         self.max_acc = np.maximum(self.max_acc, np.abs(qdd).max(axis=0))
         jerk = np.abs(np.diff(qdd, axis=0, prepend=self._acc[None])).max(axis=0) * self.rate
@@ -313,23 +318,43 @@ def post(
     length = 0.0
     t_end = 0.0  # end of the last run or dwell on the global clock, s
     tooled: dict[float, Machine] = {}
+    tool_moves: list[tuple[float, float, int]] = []
     with JointStreamWriter(output, mach.joint_names, options.servo_rate, job=job) as writer:
         writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
         writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
-        clock = _Clock(writer, options.servo_rate, len(mach.joint_names))
+        view = ViewingChannels(writer.mcap, mach.joint_names, options.servo_rate, machine=mach,
+                               program=Path(name).name, source_lines=text.splitlines())
+        view.log(0.0, "job start")
+        clock = _Clock(writer, view, options.servo_rate, len(mach.joint_names))
+        derate = 1.0 - options.margin
         for item in build_path(moves, axes=mach.axes, options=path_options, source=name):
             check_cancel()
             if isinstance(item, Stop):
                 stops += 1
+                view.log(t_end, f"stop: {item.reason}", line=item.line)
                 t_end += item.dwell_s
                 continue
             runs += 1
-            plan = plan_run(item, _with_tool(mach, item, tooled), origin, plan_options, file=name)
+            tool = _with_tool(mach, item, tooled)
+            plan = plan_run(item, tool, origin, plan_options, file=name)
             cond.add(plan)
             length += item.length
+            view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # a line to look at
+            q_start = plan.space.derivatives(plan.s[:1])[0][0]
+            if clock.q is not None and np.any(np.abs(q_start - clock.q) > 1e-9):
+                # a new tool length: the actuators move to the run's start before it (LinuxCNC lets
+                # the next move absorb the offset; a jump in the stream would be an infinite speed)
+                move = joint_move(clock.q, q_start, tool.vmax * derate, tool.amax * derate)
+                check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
+                                 line=int(item.lines[0]))
+                clock.write(*sample_joint_move(move, options.servo_rate, t_end))
+                tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
+                t_end += move.duration
+                clock.rest_at(q_start)
             for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
                 check_cancel()
                 clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
+                view.gcode_lines(block.t, item.line_at(block.s))
             t_end += plan.duration
             clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
             report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
@@ -341,6 +366,8 @@ def post(
         clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
         summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
                            origin, time.perf_counter() - started)
+        summary = dataclasses.replace(summary, tool_moves=tuple(tool_moves))
+        view.finish(t_end)
         writer.finish(summary.to_dict())
     report("write", 1.0)
     return summary

@@ -1,0 +1,102 @@
+"""A tool length change between runs: the actuators move on a synchronised joint line (no jump), and
+verify accepts exactly that and nothing else."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from modpkm_cnc.kinematics import load_machine
+from modpkm_cnc.output import read_joint_stream
+from modpkm_cnc.output.verify import verify
+from modpkm_cnc.planning import post
+from modpkm_cnc.planning.transition import joint_move, sample_joint_move
+
+PROGRAM = """G21 G90 G17 G94
+G0 X0 Y0 Z5
+G1 X20 F3000
+G43.1 Z5
+G1 X40
+G49
+G1 X0 Y10
+M2
+"""
+
+
+@pytest.fixture(scope="module")
+def posted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tool") / "g43.mcap"
+    summary = post("g43.ngc", "biglide3", out, text=PROGRAM)
+    return out, summary
+
+
+def test_single_joint_move_has_the_bang_bang_time():
+    v, a = np.array([500.0, 1e9]), np.array([5000.0, 1e9])
+    long = joint_move(np.zeros(2), np.array([100.0, 0.0]), v, a)  # cruises: D > v²/a = 50
+    assert long.duration == pytest.approx(100.0 / 500.0 + 500.0 / 5000.0, rel=1e-12)
+    short = joint_move(np.zeros(2), np.array([5.0, 0.0]), v, a)  # triangle: 2 sqrt(D/a)
+    assert short.duration == pytest.approx(2 * np.sqrt(5.0 / 5000.0), rel=1e-12)
+
+
+def test_joint_move_is_synchronised_within_limits_and_continuous():
+    v, a = np.array([1500.0, 1500.0, 500.0]), np.array([15000.0, 15000.0, 5000.0])
+    q0, q1 = np.array([450.0, 450.0, 0.0]), np.array([452.0, 449.0, 5.0])
+    move = joint_move(q0, q1, v, a)
+    k0, t, q, qd, qdd = sample_joint_move(move, 10_000.0, t0=0.123)
+    assert np.all(np.abs(qd) <= v * (1 + 1e-12)) and np.all(np.abs(qdd) <= a * (1 + 1e-12))
+    assert np.abs(qdd[:, 2]).max() == pytest.approx(5000.0)  # the slowest joint sets the pace
+    sigma, rate, _ = move.progress(np.array([0.0, move.duration]))
+    np.testing.assert_allclose(sigma, [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(rate, [0.0, 0.0], atol=1e-12)
+    # positions integrate the velocities (exactly, except in the one step holding the triangle apex)
+    np.testing.assert_allclose(np.diff(q, axis=0) * 1e4, 0.5 * (qd[1:] + qd[:-1]), atol=a.max() * 1e-4)
+    assert k0 == 1230
+
+
+def test_tool_length_change_moves_the_actuators_without_a_jump(posted):
+    out, summary = posted
+    assert [line for _, _, line in summary.tool_moves] == [5, 7]
+    stream = read_joint_stream(out)
+    rate = summary.servo_rate_hz
+    vel = np.abs(np.diff(stream.q, axis=0)) * rate
+    mach = load_machine("biglide3")
+    assert np.all(vel <= mach.vmax * (1 + 1e-6))
+    assert verify(out).ok
+
+
+def test_verify_catches_a_detour_inside_a_tool_move(posted, tmp_path):
+    out, summary = posted
+    t0, t1, _ = summary.tool_moves[0]
+    bad = tmp_path / "bad.mcap"
+    import base64
+    import json
+
+    with open(out, "rb") as f, open(bad, "wb") as g:
+        reader = make_reader(f)
+        w = Writer(g)
+        w.start(profile="modpkm-cnc", library="test")
+        summ = reader.get_summary()
+        schemas = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summ.schemas.items()}
+        chans = {cid: w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0),
+                                         dict(c.metadata)) for cid, c in summ.channels.items()}
+        for _, channel, m in reader.iter_messages():
+            data = m.data
+            if channel.topic == "/joint_stream":
+                msg = json.loads(data)
+                t = np.frombuffer(base64.b64decode(msg["t"]), "<f8")
+                q = np.frombuffer(base64.b64decode(msg["q"]), "<f8").reshape(len(t), -1).copy()
+                mid = np.flatnonzero((t > t0) & (t < t1))
+                if mid.size:
+                    q[mid[mid.size // 2], 0] += 0.01  # 10 µm off the joint line, tiny for the limits
+                    msg["q"] = base64.b64encode(q.astype("<f8").tobytes()).decode()
+                    data = json.dumps(msg).encode()
+            w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time, m.sequence)
+        for a in reader.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for md in reader.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        w.finish()
+    failed = {c.name for c in verify(bad).failed}
+    assert "tool-length moves are joint lines between rests" in failed
