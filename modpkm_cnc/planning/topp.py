@@ -77,10 +77,11 @@ class RunPlan:
 
 
 class ToppFailure(Exception):
-    """toppra gave no parametrisation; ``code`` is its return code (internal, wrapped by the caller)."""
+    """toppra gave no parametrisation; ``code`` is its return code (internal, wrapped by the caller);
+    ``stage`` the stage whose LP failed, when known."""
 
-    def __init__(self, code: str) -> None:
-        self.code = code
+    def __init__(self, code: str, stage: int | None = None) -> None:
+        self.code, self.stage = code, stage
         super().__init__(code)
 
 
@@ -111,6 +112,10 @@ class _ActuatorConstraint(LinearConstraint):
         b = np.hstack([self._b, self._b])
         a[:-1, dof:] = self._a_left[1:] + 2 * delta * self._b_left[1:]
         b[:-1, dof:] = self._b_left[1:]
+        # Rows are normalised (limits are 1): round-off coefficients such as 1e-14 make seidel's
+        # 2-D LP return NaN (an uncontrollable stage that is not); they mean zero.
+        for m in (a, b):
+            m[np.abs(m) < 1e-10 * max(float(np.abs(m).max()), 1.0)] = 0.0
         eye = np.eye(dof)
         one = np.vstack([eye, -eye])
         F = np.block([[one, np.zeros_like(one)], [np.zeros_like(one), one]])
@@ -158,7 +163,8 @@ class _ExactTOPPRA(TOPPRA):
         """Squared path speeds at the gridpoints; raises :class:`ToppFailure`."""
         K = self.compute_controllable_sets(np.sqrt(x_end), np.sqrt(x_end))
         if np.isnan(K).any():
-            raise ToppFailure(str(ParameterizationReturnCode.FailUncontrollable))
+            stage = int(np.flatnonzero(np.isnan(K).any(axis=1)).max())
+            raise ToppFailure(str(ParameterizationReturnCode.FailUncontrollable), stage)
         self._problem_data.K = K
         if x_start > K[0, 1]:
             # The caller keeps the previous window's grid on the overlap, so the start state is

@@ -247,7 +247,13 @@ class _Planner:
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable from exc
-                raise fail(space.run, self.file, w.s[0],
+                if exc.stage is not None and attempt < opts.max_refinements:
+                    # seidel's stage LP occasionally returns NaN on a feasible stage (degenerate rows);
+                    # splitting that stage changes the LP, which cured it in the corpus cases seen.
+                    w = _insert_midpoints(space, w, np.array([min(exc.stage, w.s.size - 2)]),
+                                          opts.feed_override, parts=2)
+                    continue
+                raise fail(space.run, self.file, w.s[0 if exc.stage is None else exc.stage],
                            f"TOPP-RA failed on this stretch: {exc.code}") from exc
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
