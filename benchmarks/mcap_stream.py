@@ -1,6 +1,6 @@
 """MCAP benchmark: the batched joint stream against one JSON message per sample, side by side.
 
-    python benchmarks/mcap.py [--samples 200000] [--repeat 5] [-o benchmarks/mcap.md]
+    python benchmarks/mcap_stream.py [--samples 200000] [--repeat 5] [-o benchmarks/mcap.md]
 
 Same data for both: a smooth 5-joint stream (position, velocity, acceleration as float64) at 1 kHz.
 
