@@ -362,3 +362,24 @@ def test_random_lines_arcs_and_helices_stay_within_tolerance_and_are_c2(steps):
     for r in all_runs:
         check_continuity(r)
     ends_match_program(all_runs, moves)
+
+
+def test_partial_flushes_of_long_runs_change_nothing(monkeypatch):
+    """Emitting a long candidate run in parts (up to its last corner stop) gives the same path."""
+    import modpkm_cnc.path.build as build
+
+    rng = np.random.default_rng(3)
+    pts = np.cumsum(rng.normal(0, 1, (300, 5)), axis=0)
+    pts[::17, :3] = pts[::17, :3] * 0  # returns to the origin: reversals and sharp corners on the way
+    moves = [feed(i + 1, *p) for i, p in enumerate(pts)]
+    whole = items(moves)
+    monkeypatch.setattr(build, "_PARTIAL_EVERY", 7)
+    parts = items(moves)
+    assert [type(x) for x in whole] == [type(x) for x in parts]
+    for a, b in zip(whole, parts, strict=True):
+        if isinstance(a, Stop):
+            assert (a.line, a.reason) == (b.line, b.reason)
+        else:
+            assert np.array_equal(a.breaks, b.breaks) and a.kinds == b.kinds
+            s = np.linspace(0, a.length, 500)
+            assert np.array_equal(a.evaluate(s, 2), b.evaluate(s, 2))

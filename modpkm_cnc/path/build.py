@@ -230,6 +230,7 @@ class _Builder:
             cap, per_tip = mv.feed / 60.0, code != ROTARY
         self.cap.append(cap)
         self.per_tip.append(per_tip)
+        self._maybe_flush_part()
         self.pos = tuple(end)
         if mv.path_mode == "exact_stop":
             self._stop(mv.line, "exact_stop")
@@ -289,20 +290,51 @@ class _Builder:
         self.per_tip = array("b")
         self.run_offset = self.tool_offset
         self.run_feed_mode: str | None = None
+        self.next_check = _PARTIAL_EVERY
 
-    def _flush(self) -> None:
+    _BUFFERS = ("lines", "rapid", "codes", "L", "P0", "D", "arc", "exact_path", "ptol", "cap", "per_tip")
+
+    def _flush(self, partial: bool = False) -> None:
+        """Emit the candidate run (``partial``: only up to its last stop, keeping the rest)."""
         if not self.lines:
             return
-        for item in assemble(self, self.opt):
+        items, used = assemble(self, self.opt, partial)
+        for item in items:
             if isinstance(item, Run):
                 self._emit_run(item)
             else:
                 self._emit_stop(item)
-        self._reset_run()
+        if used == len(self.lines):
+            self._reset_run()
+        elif used:
+            n = len(self.axes)
+            width = {"P0": n, "D": n, "arc": 5}
+            for name in self._BUFFERS:
+                setattr(self, name, getattr(self, name)[used * width.get(name, 1):])
+
+    def _maybe_flush_part(self) -> None:
+        # A long stretch without events: emit what lies before its last corner stop, so that memory
+        # follows the runs rather than the distance between two events.
+        if len(self.lines) >= self.next_check:
+            self._flush(partial=True)
+            self.next_check = len(self.lines) + _PARTIAL_EVERY
 
 
-def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
-    """Pieces of a candidate run: classify its junctions, size and build the blends, trim, split."""
+_PARTIAL_EVERY = 8192  # moves between two looks for stops inside a long candidate run
+
+
+def assemble(c: _Builder, opt: PathOptions, partial: bool = False) -> tuple[list[Run | Stop], int]:
+    """Pieces of a candidate run: classify its junctions, size and build the blends, trim, split.
+
+    Returns the runs and stops, and how many of the candidate's moves they cover (all of them, or with
+    ``partial`` those up to and including the last stop junction; 0 if there is none).
+    """
+    items = list(_assemble(c, opt, partial))
+    used = items.pop() if items and isinstance(items[-1], int) else len(c.lines)
+    return items, used
+
+
+def _assemble(c: _Builder, opt: PathOptions, partial: bool) -> Iterator:
     n = len(c.axes)
     L = np.frombuffer(c.L, dtype=float)
     arc = np.frombuffer(c.arc, dtype=float).reshape(-1, 5)
@@ -318,6 +350,18 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
                         np.frombuffer(c.ptol, dtype=float), opt.orientation_tolerance, c.tip, c.rot,
                         opt.max_blend_fraction)
     m = L.size
+    cut = None
+    if partial:
+        st = np.flatnonzero(jn.kind == blend.STOP)
+        if st.size == 0:
+            yield 0
+            return
+        js = int(st[-1])
+        cut = (int(lines[js]), blend.REASONS[jn.reason[js]])
+        m = js + 1
+        L, codes, lines, rapid, cap, per_tip = L[:m], codes[:m], lines[:m], rapid[:m], cap[:m], per_tip[:m]
+        base = base.slice(0, m)
+        jn = blend.Junctions(jn.kind[:js], jn.reason[:js], jn.d[:js])
     isbl = jn.kind == blend.BLEND
     bj = np.flatnonzero(isbl)
     ts, te = np.zeros(m), np.zeros(m)
@@ -371,6 +415,9 @@ def assemble(c: _Builder, opt: PathOptions) -> Iterator[Run | Stop]:
         if g < stop_j.size:
             j = stop_j[g]
             yield Stop(int(lines[j]), blend.REASONS[jn.reason[j]], 0.0, (blend.REASONS[jn.reason[j]],))
+    if cut is not None:
+        yield Stop(cut[0], cut[1], 0.0, (cut[1],))
+        yield m
 
 
 __all__ = ["PathOptions", "Run", "Stop", "build_path", "merge_naive_cam"]
