@@ -100,3 +100,13 @@ def test_verify_catches_a_detour_inside_a_tool_move(posted, tmp_path):
         w.finish()
     failed = {c.name for c in verify(bad).failed}
     assert "tool-length moves are joint lines between rests" in failed
+
+
+def test_outputs_get_the_umask_mode_not_mkstemps_0600(posted):
+    import os
+    import stat
+
+    from modpkm_cnc.output.mcap_writer import file_mode
+
+    out, _ = posted
+    assert stat.S_IMODE(os.stat(out).st_mode) == file_mode()

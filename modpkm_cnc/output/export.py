@@ -24,6 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import ModpkmError
+from modpkm_cnc.output.mcap_writer import file_mode
 from modpkm_cnc.output.verify import PathMap, Recording, load, rebuild_runs, tool_poses
 
 JOINT_LETTERS = ("X", "Y", "Z", "A", "B", "C")
@@ -39,6 +40,7 @@ def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[io.IOBase
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=folder)
     except OSError as exc:
         raise ModpkmError(f"{target}: cannot write here: {exc.strerror or exc}") from exc
+    os.chmod(fd, file_mode())  # as open() would make it, not mkstemp's 0600
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": "\n"})) as f:
             yield f

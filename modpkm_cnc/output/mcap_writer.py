@@ -68,6 +68,13 @@ JOINT_BATCH_SCHEMA: dict = {
 }
 
 
+def file_mode() -> int:
+    """The mode ``open()`` would give a new file here (0666 less the umask)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
 
@@ -100,6 +107,7 @@ class JointStreamWriter:
         except OSError as exc:
             raise ModpkmError(f"{self.path}: cannot write here: {exc.strerror or exc}") from exc
         self._tmp = Path(tmp)
+        os.chmod(fd, file_mode())  # mkstemp makes 0600; an output file gets the usual umask mode
         self._file = os.fdopen(fd, "wb")
         try:
             self._writer = Writer(self._file)
