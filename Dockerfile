@@ -1,6 +1,6 @@
 # The modpkm-cnc REST job service:  docker build -t modpkm-cnc . && docker run -p 8000:8000 modpkm-cnc
 # Jobs and results live in /data (mount a volume to keep them); set MODPKM_API_KEY to require a key.
-FROM python:3.11-slim
+FROM python:3.11.7-slim-bookworm
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
@@ -9,10 +9,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     MODPKM_MACHINES=/app/machines
 
 WORKDIR /app
-COPY pyproject.toml README.md LICENSE ./
+COPY pyproject.toml README.md LICENSE constraints.txt ./
 COPY modpkm_cnc ./modpkm_cnc
 COPY machines ./machines
-RUN pip install . \
+RUN pip install -c constraints.txt . \
     && useradd --create-home --uid 10001 modpkm \
     && mkdir /data && chown modpkm:modpkm /data
 
