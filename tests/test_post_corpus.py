@@ -17,17 +17,12 @@ from modpkm_cnc.planning.post import fit_origin
 
 pytestmark = [pytest.mark.corpus, pytest.mark.slow]
 
-# Known defect (planning core, checks.check_corners): the one-sided tangents are taken eps = 1e-7 x the
-# run length away from each break, which on long runs is longer than the short pieces around it, so a
-# smooth blend is reported as "corner not blended". These two programs post once that is mended.
-_CORNER_CHECK = pytest.mark.xfail(reason="check_corners eps grows with the run length", strict=False)
-
 FITTING = [
     "cam3/scorpion.nc",                    # 206 x 235 mm sign, G61-free, deep Z steps
     "cam3/fusion_3018_adaptive_slot.nc",   # Fusion 360 adaptive clearing, many short arcs
     "cam3/camotics_tpl_engrave.ngc",       # engraving with many retracts
-    pytest.param("cam3/jscut_tball.gcode", marks=_CORNER_CHECK),        # jscut pocket, 180 x 180 mm
-    pytest.param("cam3/openvoronoi_vcarve.ngc", marks=_CORNER_CHECK),   # V-carve, dense short feeds
+    "cam3/jscut_tball.gcode",              # jscut pocket, 180 x 180 mm
+    "cam3/openvoronoi_vcarve.ngc",         # V-carve, dense short feeds
 ]
 
 
