@@ -86,7 +86,8 @@ def test_sample_posts_and_its_stream_rechecks(tmp_path, name, machine, end):
     # Plain mcap reader: schema, metadata, attachments as written.
     with open(out, "rb") as f:
         reader = make_reader(f)
-        counts = sum(json.loads(msg.data)["count"] for _, _, msg in reader.iter_messages(topics=["/joint_stream"]))
+        batches = reader.iter_messages(topics=["/joint_stream"])
+        counts = sum(json.loads(msg.data)["count"] for _, _, msg in batches)
         metadata = {r.name for r in reader.iter_metadata()}
     assert counts == s.t.size and {"modpkm.job", "modpkm.summary"} <= metadata
     attachments = read_attachments(out)
