@@ -616,27 +616,7 @@ class Interpreter:
         if ((x and "X" not in axes) or (y and "Y" not in axes) or (z and "Z" not in axes)
                 or (a and "A" not in axes) or (b and "B" not in axes) or (c and "C" not in axes)):
             self.note_axes({k: 0 for k, t in zip("xyzabc", (x, y, z, a, b, c), strict=True) if t})
-        if self.cycle_il is not None:
-            cycles.reset(self)
-        self.motion = motion
-        ts = self.tlo_shift
-        if ts[0] or ts[1] or ts[2]:
-            ts[0] = ts[1] = ts[2] = 0.0
-        if self.rot:
-            end = self.to_machine(cur)
-        else:
-            o = self.off
-            end = (cur[0] + o[0], cur[1] + o[1], cur[2] + o[2], cur[3] + o[3], cur[4] + o[4], cur[5] + o[5])
-        if motion == 0:
-            return Move(self.line, "rapid", end, self.axes, None, None, 0, 0.0,
-                        "inverse_time" if self.inverse else "per_minute", self.path_mode,
-                        self.p_tol, self.q_tol, self.tlo, 0.0)
-        if self.inverse:
-            return Move(self.line, "feed", end, self.axes, None, None, 0, self.feed, "inverse_time",
-                        self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
-        return Move(self.line, "feed", end, self.axes, None, None, 0,
-                    self.feed if rot and not lin else self.feed * self.feed_unit, "per_minute",
-                    self.path_mode, self.p_tol, self.q_tol, self.tlo, 0.0)
+        return self._straight(motion, lin, rot)
 
     def _fast(self, raw: str) -> Move | bool:
         """Plain motion lines (G0-G3, axis words, F; no expressions): handled here, else False.
@@ -730,12 +710,18 @@ class Interpreter:
                 if v != cur[k]:
                     rot = True
                     cur[k] = v
+        return self._straight(motion, lin, rot)
+
+    def _straight(self, motion: int, lin: bool, rot: bool) -> Move:
+        """The Move of a G0/G1 to the current point ``cur`` (already updated) for the fast paths;
+        ``lin``/``rot``: whether the linear/rotary axes moved (rotary-only feeds are in deg/min)."""
         if self.cycle_il is not None:
             cycles.reset(self)
         self.motion = motion
         ts = self.tlo_shift
         if ts[0] or ts[1] or ts[2]:
             ts[0] = ts[1] = ts[2] = 0.0
+        cur = self.cur
         if self.rot:
             end = self.to_machine(cur)
         else:
