@@ -231,7 +231,7 @@ def test_reach_error_fires_at_the_first_bad_line_even_if_brief():
     assert np.abs(run.evaluate(run.breaks)).max() < 450
     with pytest.raises(PlanningError) as err:
         plan_run(run, m, ORIGIN2, file="x.ngc")
-    assert err.value.line == 6 and "ReachError" in str(err.value) and "450" in str(err.value)
+    assert err.value.line == 6 and "out of reach" in str(err.value) and "450" in str(err.value)
 
 
 def test_unblended_corner_is_rejected_with_its_line():
@@ -295,7 +295,7 @@ def test_the_earliest_violation_wins_even_if_check_reports_reach_first():
     ])
     with pytest.raises(PlanningError) as err:
         plan_run(run, m, ORIGIN2, file="e.ngc")
-    assert err.value.line == 41 and "StrokeError" in str(err.value)
+    assert err.value.line == 41 and "actuator stroke" in str(err.value)
 
 
 def test_tight_blend_on_a_long_run_is_not_mistaken_for_a_corner():

@@ -6,6 +6,7 @@ line (``run.line_at``), the actuator or index, the value and the bound.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,8 +64,12 @@ def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 10
         if exc is not None:
             where = s[min(max(int(exc.index), 0), s.size - 1)]
             unit = f" {exc.unit}" if exc.unit else ""
-            raise fail(space.run, file, where, f"{type(exc).__name__}: {exc.what} = {exc.value:.6g}{unit}, "
-                       f"bound {exc.bound:.6g}{unit}: {exc}") from exc
+            detail = re.sub(r"^pose \d+: ", "", str(exc))  # the batch index means nothing to a user
+            raise fail(space.run, file, where, f"{_KIND.get(type(exc).__name__, 'kinematics')}: "
+                       f"{exc.what} = {exc.value:.6g}{unit}, bound {exc.bound:.6g}{unit}: {detail}") from exc
+
+
+_KIND = {"ReachError": "out of reach", "StrokeError": "actuator stroke", "ConditioningError": "conditioning"}
 
 
 def _first_error(machine, poses: np.ndarray) -> KinematicsError | None:
