@@ -108,25 +108,79 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
+class DerivativeCache:
+    """dq/ds, d²q/ds² of ``space`` memoised by exact path parameter (sorted keys, no Python per point).
+
+    The planner's check evaluates the same interior points of the unchanged stages after every
+    re-solve of a window; the kinematics of a point does not depend on the batch it is computed in.
+    """
+
+    def __init__(self, space: JointSpace) -> None:
+        self.space = space
+        self.keys = np.zeros(0)
+        self.dq = self.ddq = None
+
+    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        s = np.asarray(s, dtype=float)
+        idx = self._find(s)
+        miss = idx < 0
+        if miss.any():
+            new = np.unique(s[miss])
+            _, dq, ddq = self.space.derivatives(new)
+            if self.dq is None:
+                self.keys, self.dq, self.ddq = new, dq, ddq
+            else:
+                pos = np.searchsorted(self.keys, new)
+                self.keys = np.insert(self.keys, pos, new)
+                self.dq = np.insert(self.dq, pos, dq, axis=0)
+                self.ddq = np.insert(self.ddq, pos, ddq, axis=0)
+            idx = self._find(s)
+        return self.dq[idx], self.ddq[idx]
+
+    def _find(self, s: np.ndarray) -> np.ndarray:
+        if self.keys.size == 0:
+            return np.full(s.shape, -1, dtype=np.int64)
+        idx = np.minimum(np.searchsorted(self.keys, s), self.keys.size - 1)
+        return np.where(self.keys[idx] == s, idx, -1)
+
+
+def _fractions(points: int, clustered: bool) -> np.ndarray:
+    k = np.arange(1, points + 1)
+    return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
+
+
 def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int, clustered: bool = False):
     """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each).
 
     ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
     that ends on an active limit peaks.
     """
-    k = np.arange(1, points + 1)
-    f = 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
-    ds = np.diff(s)
-    sp = (s[:-1, None] + ds[:, None] * f).ravel()
-    x = np.maximum((sd[:-1, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
+    return _interior_of(s[:-1], np.diff(s), sd[:-1], sdd, points, clustered)
+
+
+def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
+    """:func:`_interior` for stages given by their start ``s0``, length ``ds``, start speed and s̈."""
+    f = _fractions(points, clustered)
+    sp = (s0[:, None] + ds[:, None] * f).ravel()
+    x = np.maximum((sd0[:, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
     return sp, x
 
 
-def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int, clustered: bool = False) -> np.ndarray:
-    n = s.size - 1
-    sp, x = _interior(s, sd, sdd, points, clustered)
+def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int, clustered: bool = False,
+                  derivs=None) -> np.ndarray:
+    return _stage_joint_ratios(space, s[:-1], np.diff(s), sd[:-1], sdd, vmax, amax, points, clustered,
+                               derivs)
+
+
+def _stage_joint_ratios(space, s0, ds, sd0, sdd, vmax, amax, points: int, clustered: bool = False,
+                        derivs=None) -> np.ndarray:
+    n = s0.size
+    sp, x = _interior_of(s0, ds, sd0, sdd, points, clustered)
     u = np.repeat(sdd, points)
-    _, dq, ddq = space.derivatives(sp)
+    if derivs is None:
+        _, dq, ddq = space.derivatives(sp)
+    else:
+        dq, ddq = derivs(sp)
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
     acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
     return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
@@ -147,7 +201,7 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
-    near_points: int = 9, ends: tuple | None = None,
+    near_points: int = 9, ends: tuple | None = None, derivs=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
@@ -155,16 +209,15 @@ def stage_ratios(
     at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
-    on rapids); it is cheap and can vary fast inside a blend, so it gets more points.
+    on rapids); it is cheap and can vary fast inside a blend, so it gets more points. ``derivs(s)``
+    -> (dq, ddq) replaces ``space.derivatives`` (e.g. a :class:`DerivativeCache`).
     """
-    joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points)
+    joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points, derivs=derivs)
     at_ends = joint if ends is None else np.maximum(joint, _end_ratios(sd, sdd, vmax, amax, ends))
     close = np.flatnonzero(at_ends > near)
     if close.size:
-        # the close stages side by side as one grid; every other stage of it is a real one
-        edges = np.column_stack([close, close + 1]).ravel()
-        dense = _joint_ratios(space, s[edges], sd[edges], sdd[np.repeat(close, 2)[:-1]],
-                              vmax, amax, near_points, clustered=True)[::2]
+        dense = _stage_joint_ratios(space, s[close], s[close + 1] - s[close], sd[close], sdd[close],
+                                    vmax, amax, near_points, clustered=True, derivs=derivs)
         joint[close] = np.maximum(joint[close], dense)
     n = s.size - 1
     sp, x = _interior(s, sd, sdd, feed_points)

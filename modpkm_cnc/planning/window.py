@@ -22,6 +22,7 @@ import numpy as np
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import (
+    DerivativeCache,
     check_corners,
     check_poses,
     fail,
@@ -235,6 +236,7 @@ class _Planner:
     def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
         """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
         opts, space = self.opts, self.space
+        derivs = DerivativeCache(space)  # re-solves check the unchanged stages at the same points
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             feed = w.feed * (1 - opts.feed_margin) * w.tight
@@ -261,7 +263,8 @@ class _Planner:
             sl = slice(0, c + 1)
             joint, feed = stage_ratios(space, w.s[sl], sd[sl], sdd[:c], self.vlim, self.alim,
                                        self.feed_cap, opts.check_points_per_stage,
-                                       ends=(w.dq[sl], w.ddq[sl], w.dq_left[sl], w.ddq_left[sl]))
+                                       ends=(w.dq[sl], w.ddq[sl], w.dq_left[sl], w.ddq_left[sl]),
+                                       derivs=derivs)
             ratios = np.maximum(joint / self.target, feed / self.feed_target)
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
