@@ -177,7 +177,11 @@ def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = Non
 
 
 class _StartUncontrollable(Exception):
-    """The committed start speed is outside the controllable set of the (refined) window."""
+    """The committed start speed is outside the controllable set of the (refined) window ``w``."""
+
+    def __init__(self, w: _Window) -> None:
+        super().__init__("start speed not controllable")
+        self.w = w
 
 
 @dataclass
@@ -248,7 +252,7 @@ class _Planner:
                                        xcap, sd0, dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
-                    raise _StartUncontrollable from exc
+                    raise _StartUncontrollable(w) from exc
                 if exc.stage is not None and attempt < opts.max_refinements:
                     # seidel's stage LP occasionally returns NaN on a feasible stage (degenerate rows);
                     # splitting that stage changes the LP, which cured it in the corpus cases seen.
@@ -295,14 +299,15 @@ class _Planner:
                 try:
                     w, sd, sdd = self.solve(w, sd0, s_commit)
                     break
-                except _StartUncontrollable:
+                except _StartUncontrollable as exc:
                     # Refining the window's first stages shrank its controllable set below the committed
-                    # speed: re-open the previous commit and solve both together from its start.
+                    # speed: re-open the previous commit and solve both together from its start. The
+                    # window keeps its refinement (solving it unrefined would only find it again).
                     if not commits or commits[-1].w is None:
                         raise fail(self.space.run, self.file, w.s[0], "TOPP-RA: the committed speed is "
                                    "not controllable after refinement") from None
                     prev = commits.pop()
-                    w, sd0 = _Window.join(prev.w.take(slice(0, -1)), w), prev.sd0
+                    w, sd0 = _Window.join(prev.w.take(slice(0, -1)), exc.w), prev.sd0
             c = int(np.searchsorted(w.s, s_commit))
             commits.append(_Commit(w.take(slice(0, c + 1)), sd0, w.s[:c + 1], sd[:c + 1], sdd[:c]))
             if len(commits) > self.KEEP:
