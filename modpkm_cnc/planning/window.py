@@ -264,12 +264,14 @@ class _Planner:
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            sl = slice(0, c + 1)
-            joint, feed = stage_ratios(space, w.s[sl], sd[sl], sdd[:c], self.vlim, self.alim,
+            # The look-ahead is checked too: it is not committed (its speeds are re-solved by the next
+            # window), but its offenders are split along with the committed ones. Found only by the next
+            # window, they would cost it a re-solve and often a backtrack into this commit.
+            joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
                                        self.feed_cap, opts.check_points_per_stage,
-                                       ends=(w.dq[sl], w.ddq[sl], w.dq_left[sl], w.ddq_left[sl]),
-                                       derivs=derivs)
-            ratios = np.maximum(joint / self.target, feed / self.feed_target)
+                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs)
+            ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
+            ratios = ratios_all[:c]
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
                 return w, sd, sdd
@@ -278,7 +280,7 @@ class _Planner:
                 raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
                            f"{(ratios[k] - 1) * 100:.3g} % (of the check bound) after {attempt} refinements")
             if attempt < min(4, opts.max_refinements // 2):
-                w = _insert_midpoints(space, w, bad, opts.feed_override)
+                w = _insert_midpoints(space, w, np.flatnonzero(ratios_all > 1 + 1e-7), opts.feed_override)
             else:
                 # Grid refinement converges like 1/N; past a few halvings shrink the limits locally, on
                 # the stage and its neighbours (the optimum moves its peaks to the next stage otherwise).
