@@ -100,6 +100,25 @@ class Run:
             out[isb] = quintic_eval(self.blend_coef[j], self.blend_T[j], u[isb], order)
         return out
 
+    def evaluate_jet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``evaluate(s, k)`` for k = 0, 1, 2 at once (the piece look-up is shared), each (n, naxes)."""
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        i = self.piece_index(s)
+        u = s - self.breaks[i]
+        out = tuple(np.empty((s.size, len(self.axes))) for _ in range(3))
+        isb = self.codes[i] == BLEND
+        lin = ~isb
+        if lin.any():
+            c, ul = self.circlin.take(self.sub[i[lin]]), u[lin]
+            for order, o in enumerate(out):
+                o[lin] = circlin_eval(c, ul, order)
+        if isb.any():
+            j, ub = self.sub[i[isb]], u[isb]
+            coef, T = self.blend_coef[j], self.blend_T[j]
+            for order, o in enumerate(out):
+                o[isb] = quintic_eval(coef, T, ub, order)
+        return out
+
     def speed_limit(self, s: np.ndarray) -> np.ndarray:
         """Largest path speed ds/dt (parameter units per second, n,) the programmed feed allows at s.
 

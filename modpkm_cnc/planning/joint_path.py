@@ -44,9 +44,14 @@ class JointSpace:
     def derivatives_and_tangent(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """(q, dq/ds, d²q/ds², dx/ds): the joint derivatives and the pose tangent (n, naxes)."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
-        poses = self.poses(s)
-        d1 = np.asarray(self.run.evaluate(s, 1), dtype=float)
-        d2 = np.asarray(self.run.evaluate(s, 2), dtype=float)
+        jet = getattr(self.run, "evaluate_jet", None)
+        if jet is not None:  # one piece look-up for the three orders
+            x0, d1, d2 = jet(s)
+            poses = x0 + self.origin
+        else:
+            poses = self.poses(s)
+            d1 = np.asarray(self.run.evaluate(s, 1), dtype=float)
+            d2 = np.asarray(self.run.evaluate(s, 2), dtype=float)
         # Strokes and reach were checked densely before planning; skip the per-call stroke check.
         q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2, check=False)
         return np.asarray(q), np.asarray(dq), np.asarray(ddq), d1
