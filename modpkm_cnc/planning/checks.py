@@ -137,6 +137,12 @@ class DerivativeCache:
             idx = self._find(s)
         return self.dq[idx], self.ddq[idx]
 
+    def drop_below(self, s0: float) -> None:
+        """Forget the points before ``s0`` (a windowed planner never checks them again, bar backtracks)."""
+        if self.dq is not None:
+            k = int(np.searchsorted(self.keys, s0))
+            self.keys, self.dq, self.ddq = self.keys[k:], self.dq[k:], self.ddq[k:]
+
     def _find(self, s: np.ndarray) -> np.ndarray:
         if self.keys.size == 0:
             return np.full(s.shape, -1, dtype=np.int64)

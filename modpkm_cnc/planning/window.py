@@ -213,6 +213,7 @@ class _Planner:
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
+        self.derivs = DerivativeCache(space)
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -240,7 +241,9 @@ class _Planner:
     def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
         """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
         opts, space = self.opts, self.space
-        derivs = DerivativeCache(space)  # re-solves check the unchanged stages at the same points
+        # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
+        derivs = self.derivs
+        derivs.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             feed = w.feed * (1 - opts.feed_margin) * w.tight
