@@ -22,6 +22,7 @@ import numpy as np
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import (
+    DerivativeCache,
     check_corners,
     check_poses,
     fail,
@@ -176,7 +177,11 @@ def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = Non
 
 
 class _StartUncontrollable(Exception):
-    """The committed start speed is outside the controllable set of the (refined) window."""
+    """The committed start speed is outside the controllable set of the (refined) window ``w``."""
+
+    def __init__(self, w: _Window) -> None:
+        super().__init__("start speed not controllable")
+        self.w = w
 
 
 @dataclass
@@ -208,6 +213,7 @@ class _Planner:
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
+        self.derivs = DerivativeCache(space)
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -235,6 +241,9 @@ class _Planner:
     def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
         """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
         opts, space = self.opts, self.space
+        # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
+        derivs = self.derivs
+        derivs.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             feed = w.feed * (1 - opts.feed_margin) * w.tight
@@ -246,7 +255,7 @@ class _Planner:
                                        xcap, sd0, dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
-                    raise _StartUncontrollable from exc
+                    raise _StartUncontrollable(w) from exc
                 if exc.stage is not None and attempt < opts.max_refinements:
                     # seidel's stage LP occasionally returns NaN on a feasible stage (degenerate rows);
                     # splitting that stage changes the LP, which cured it in the corpus cases seen.
@@ -258,11 +267,14 @@ class _Planner:
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
             c = int(np.searchsorted(w.s, s_commit))
-            sl = slice(0, c + 1)
-            joint, feed = stage_ratios(space, w.s[sl], sd[sl], sdd[:c], self.vlim, self.alim,
+            # The look-ahead is checked too: it is not committed (its speeds are re-solved by the next
+            # window), but its offenders are split along with the committed ones. Found only by the next
+            # window, they would cost it a re-solve and often a backtrack into this commit.
+            joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
                                        self.feed_cap, opts.check_points_per_stage,
-                                       ends=(w.dq[sl], w.ddq[sl], w.dq_left[sl], w.ddq_left[sl]))
-            ratios = np.maximum(joint / self.target, feed / self.feed_target)
+                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs)
+            ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
+            ratios = ratios_all[:c]
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
                 return w, sd, sdd
@@ -271,7 +283,7 @@ class _Planner:
                 raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
                            f"{(ratios[k] - 1) * 100:.3g} % (of the check bound) after {attempt} refinements")
             if attempt < min(4, opts.max_refinements // 2):
-                w = _insert_midpoints(space, w, bad, opts.feed_override)
+                w = _insert_midpoints(space, w, np.flatnonzero(ratios_all > 1 + 1e-7), opts.feed_override)
             else:
                 # Grid refinement converges like 1/N; past a few halvings shrink the limits locally, on
                 # the stage and its neighbours (the optimum moves its peaks to the next stage otherwise).
@@ -292,14 +304,15 @@ class _Planner:
                 try:
                     w, sd, sdd = self.solve(w, sd0, s_commit)
                     break
-                except _StartUncontrollable:
+                except _StartUncontrollable as exc:
                     # Refining the window's first stages shrank its controllable set below the committed
-                    # speed: re-open the previous commit and solve both together from its start.
+                    # speed: re-open the previous commit and solve both together from its start. The
+                    # window keeps its refinement (solving it unrefined would only find it again).
                     if not commits or commits[-1].w is None:
                         raise fail(self.space.run, self.file, w.s[0], "TOPP-RA: the committed speed is "
                                    "not controllable after refinement") from None
                     prev = commits.pop()
-                    w, sd0 = _Window.join(prev.w.take(slice(0, -1)), w), prev.sd0
+                    w, sd0 = _Window.join(prev.w.take(slice(0, -1)), exc.w), prev.sd0
             c = int(np.searchsorted(w.s, s_commit))
             commits.append(_Commit(w.take(slice(0, c + 1)), sd0, w.s[:c + 1], sd[:c + 1], sdd[:c]))
             if len(commits) > self.KEEP:
