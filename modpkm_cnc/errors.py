@@ -11,6 +11,18 @@ from __future__ import annotations
 class ModpkmError(Exception):
     """Base class of every error the product reports to a user."""
 
+    def __reduce__(self):
+        # Errors cross process boundaries (parallel planning, Celery): rebuild from the message and the
+        # attributes, since the subclasses' __init__ signatures differ from Exception's.
+        return _restore, (type(self), str(self), self.__dict__)
+
+
+def _restore(cls: type[ModpkmError], message: str, state: dict) -> ModpkmError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, message)
+    error.__dict__.update(state)
+    return error
+
 
 class GCodeError(ModpkmError):
     """A G-code program was rejected: ``file:line:col: message`` (line and column 1-based)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import TextIO
 
@@ -39,8 +40,21 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
                    help="program zero in the machine frame, mm (default: centre of the workspace); "
                         "write --origin=-10,0,0 for a leading minus")
     p.add_argument("--margin", type=float, default=0.02, help="actuator limit reserve fraction (0.02)")
+    p.add_argument("--jobs", "-j", type=_jobs, default=os.cpu_count() or 1, metavar="N",
+                   help="processes planning the runs between stops concurrently (default: the CPUs; "
+                        "the output does not depend on it)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 256:
+        raise argparse.ArgumentTypeError(f"expected a number of processes in 1..256, not {text!r}")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     )
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     try:
-        summary = post(args.file, args.machine, args.output, options=options, progress=bar)
+        summary = post(args.file, args.machine, args.output, options=options, progress=bar,
+                       planners=args.jobs)
     finally:
         if bar is not None:
             bar.close()

@@ -13,11 +13,13 @@ ends on the first tick at or after the end of the program.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import platform
 import time
 from collections.abc import Callable
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -27,10 +29,10 @@ import numpy as np
 from modpkm_cnc.errors import Cancelled, GCodeError, KinematicsError, PlanningError
 from modpkm_cnc.output import JointStreamWriter
 from modpkm_cnc.output.viewing import ViewingChannels
+from modpkm_cnc.planning.parallel import RunTask, can_fork_planners, local_executor, plan_in_order
 from modpkm_cnc.planning.sampling import new_report, sample_run
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
 from modpkm_cnc.planning.transition import check_joint_move, joint_move, sample_joint_move
-from modpkm_cnc.planning.window import plan_run
 
 if TYPE_CHECKING:
     from modpkm_cnc.kinematics import Machine
@@ -268,12 +270,15 @@ def post(
     program: str | os.PathLike, machine: str | Machine, output: str | os.PathLike, *,
     text: str | None = None, options: PostOptions = PostOptions(),  # noqa: B008 (frozen, immutable)
     progress: Progress | None = None, cancelled: Callable[[], bool] | None = None,
+    planners: int | Executor = 1,
 ) -> PostSummary:
     """Plan ``program`` on ``machine`` and write the joint stream to ``output`` (MCAP), atomically.
 
     ``text`` given: it is the program and ``program`` only its display name. ``progress(stage,
     fraction)`` is called with stages ``interpret``, ``plan`` (fraction of source lines done) and
     ``write``; ``cancelled()`` is polled between runs and sample blocks (raises :class:`Cancelled`).
+    ``planners``: how many processes plan runs concurrently (1: all in this process; the output is the
+    same either way), or an executor to plan them on (see :mod:`~modpkm_cnc.planning.parallel`).
     Raises only :class:`ModpkmError` subclasses; on any failure ``output`` is left as it was.
     """
     # The other stages are imported here, not at module level, so that importing the planning core
@@ -327,37 +332,42 @@ def post(
         view.log(0.0, "job start")
         clock = _Clock(writer, view, options.servo_rate, len(mach.joint_names))
         derate = 1.0 - options.margin
-        for item in build_path(moves, axes=mach.axes, options=path_options, source=name):
-            check_cancel()
-            if isinstance(item, Stop):
-                stops += 1
-                view.log(t_end, f"stop: {item.reason}", line=item.line)
-                t_end += item.dwell_s
-                continue
-            runs += 1
-            tool = _with_tool(mach, item, tooled)
-            plan = plan_run(item, tool, origin, plan_options, file=name)
-            cond.add(plan)
-            length += item.length
-            view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # a line to look at
-            q_start = plan.space.derivatives(plan.s[:1])[0][0]
-            if clock.q is not None and np.any(np.abs(q_start - clock.q) > 1e-9):
-                # a new tool length: the actuators move to the run's start before it (LinuxCNC lets
-                # the next move absorb the offset; a jump in the stream would be an infinite speed)
-                move = joint_move(clock.q, q_start, tool.vmax * derate, tool.amax * derate)
-                check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
-                                 line=int(item.lines[0]))
-                clock.write(*sample_joint_move(move, options.servo_rate, t_end))
-                tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
-                t_end += move.duration
-                clock.rest_at(q_start)
-            for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
+        items = build_path(moves, axes=mach.axes, options=path_options, source=name)
+        planned = plan_in_order(
+            items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
+            is_run=lambda item: not isinstance(item, Stop), executor=_executor(planners),
+            depth=_depth(planners))
+        with contextlib.closing(planned):
+            for item, plan in planned:
                 check_cancel()
-                clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
-                view.gcode_lines(block.t, item.line_at(block.s))
-            t_end += plan.duration
-            clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
-            report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
+                if isinstance(item, Stop):
+                    stops += 1
+                    view.log(t_end, f"stop: {item.reason}", line=item.line)
+                    t_end += item.dwell_s
+                    continue
+                runs += 1
+                tool = plan.space.machine
+                cond.add(plan)
+                length += item.length
+                view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # a line to look at
+                q_start = plan.space.derivatives(plan.s[:1])[0][0]
+                if clock.q is not None and np.any(np.abs(q_start - clock.q) > 1e-9):
+                    # a new tool length: the actuators move to the run's start before it (LinuxCNC lets
+                    # the next move absorb the offset; a jump in the stream would be an infinite speed)
+                    move = joint_move(clock.q, q_start, tool.vmax * derate, tool.amax * derate)
+                    check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
+                                     line=int(item.lines[0]))
+                    clock.write(*sample_joint_move(move, options.servo_rate, t_end))
+                    tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
+                    t_end += move.duration
+                    clock.rest_at(q_start)
+                for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
+                    check_cancel()
+                    clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
+                    view.gcode_lines(block.t, item.line_at(block.s))
+                t_end += plan.duration
+                clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
+                report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
         report("plan", 1.0)
         cond.flush()
         if clock.q is None:  # nothing moved: the machine waits at the program zero
@@ -371,6 +381,22 @@ def post(
         writer.finish(summary.to_dict())
     report("write", 1.0)
     return summary
+
+
+def _executor(planners: int | Executor) -> Executor | Callable[[], Executor] | None:
+    if isinstance(planners, Executor):
+        return planners
+    if int(planners) < 1:
+        raise PlanningError(f"planners must be at least 1, not {planners!r}")
+    if planners == 1 or not can_fork_planners():
+        return None
+    return lambda: local_executor(int(planners))
+
+
+def _depth(planners: int | Executor) -> int:
+    """Runs planned ahead: enough to keep every planner busy while this process samples."""
+    workers = getattr(planners, "_max_workers", None) or (planners if isinstance(planners, int) else 4)
+    return 2 * int(workers)
 
 
 def _rest_pose(machine: Machine, origin: np.ndarray, name: str) -> np.ndarray:

@@ -1,0 +1,161 @@
+"""Plan the runs of one program concurrently, and hand the plans back in program order.
+
+A run of the tool path goes from rest to rest, so its plan does not depend on any other run: runs can be
+planned on other cores (local processes) or other hosts (Celery sub-tasks, see
+:mod:`modpkm_cnc.service.distributed`) while the caller samples and writes the earlier ones. Windows
+inside one run stay sequential (each window starts where the previous one committed).
+
+Any :class:`concurrent.futures.Executor`-like object with ``submit(fn, task) -> future`` and
+``future.result()`` can plan: :func:`plan_task` is the function it runs, :class:`RunTask` (picklable)
+its only argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import threading
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from modpkm_cnc.planning.joint_path import JointSpace
+from modpkm_cnc.planning.topp import PlanOptions, RunPlan
+from modpkm_cnc.planning.window import plan_run
+
+if TYPE_CHECKING:
+    from modpkm_cnc.kinematics import Machine
+    from modpkm_cnc.path import Run
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """One run to plan: the run (program frame), the machine (with the run's tool length), the program
+    zero in M (naxes,), the options and the G-code file name for errors."""
+
+    run: Run
+    machine: Machine
+    origin: np.ndarray
+    options: PlanOptions
+    file: str
+
+    def space(self) -> JointSpace:
+        return JointSpace(self.run, self.machine, np.asarray(self.origin, dtype=float))
+
+
+def plan_task(task: RunTask) -> RunPlan:
+    """Plan one run (raises :class:`~modpkm_cnc.errors.PlanningError`). The plan comes back without its
+    joint space: the caller has the run already, and a space does not need to travel."""
+    plan = plan_run(task.run, task.machine, task.origin, task.options, file=task.file)
+    return dataclasses.replace(plan, space=None)
+
+
+def local_executor(processes: int) -> Executor:
+    """``processes`` local planner processes. Forked while this process has a single thread (instant:
+    the children inherit the loaded planner), from a fork server otherwise (forking a threaded process
+    can copy a held lock)."""
+    if threading.active_count() == 1:
+        ctx = multiprocessing.get_context("fork")
+    else:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["modpkm_cnc.planning.parallel"])
+    return ProcessPoolExecutor(processes, mp_context=ctx)
+
+
+def can_fork_planners() -> bool:
+    """False inside a daemonic process (Python forbids it children), e.g. a Celery pool process."""
+    return not multiprocessing.current_process().daemon
+
+
+Item = Any  # a Run or a Stop of :func:`modpkm_cnc.path.build_path`
+
+
+def plan_in_order(
+    items: Iterable[Item], task_of: Callable[[Run], RunTask], *, is_run: Callable[[Item], bool],
+    executor: Executor | Callable[[], Executor] | None, depth: int = 4,
+) -> Iterator[tuple[Item, RunPlan | None]]:
+    """``(item, plan)`` for every item in order (``plan`` None for a stop).
+
+    ``executor`` None: each run is planned here when it is reached. Otherwise up to ``depth`` runs are
+    planned ahead on it; a callable is called for the executor only once a second run is waiting, so a
+    single-run program never starts one. A failed run raises when it is reached in order, as it would
+    inline; the runs planned ahead of it are cancelled.
+    """
+    if executor is None:
+        for item in items:
+            yield item, (plan_run(*_args(task_of(item))) if is_run(item) else None)
+        return
+    source = iter(items)
+    pending: deque[tuple[Item, RunTask | None, Any]] = deque()  # (item, task, future or None)
+    waiting = 0  # runs in ``pending``
+    pool: Executor | None = executor if isinstance(executor, Executor) else None
+    exhausted = False
+
+    def read_ahead() -> None:
+        nonlocal waiting, exhausted
+        while not exhausted and waiting < depth:
+            item = next(source, _END)
+            if item is _END:
+                exhausted = True
+                return
+            task = task_of(item) if is_run(item) else None
+            pending.append((item, task, None))
+            waiting += task is not None
+
+    def submit_all() -> None:
+        nonlocal pool
+        if pool is None:
+            if waiting < 2:
+                return
+            pool = executor()  # type: ignore[operator]
+        for i, (item, task, future) in enumerate(pending):
+            if task is not None and future is None:
+                pending[i] = (item, task, pool.submit(plan_task, task))
+
+    finished = False
+    try:
+        read_ahead()
+        submit_all()
+        while pending:
+            item, task, future = pending.popleft()
+            plan = None
+            if task is not None:
+                waiting -= 1
+                if future is None:  # a single run in view: not worth another process
+                    plan = plan_run(*_args(task))
+                else:
+                    plan = dataclasses.replace(future.result(), space=task.space())
+            read_ahead()
+            submit_all()  # keep the planners busy while the caller samples this one
+            yield item, plan
+        finished = True
+    finally:
+        for _, _, future in pending:
+            if future is not None:
+                future.cancel()
+        if pool is not None and pool is not executor:
+            _shutdown(pool, finished)
+
+
+_END = object()
+
+
+def _shutdown(pool: Executor, finished: bool) -> None:
+    """Shut our own pool down; after a failure or a cancel, without waiting for a long run in flight."""
+    if finished or not isinstance(pool, ProcessPoolExecutor):
+        pool.shutdown(wait=True, cancel_futures=True)
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # no public way to stop them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in processes:
+        p.terminate()
+    for p in processes:
+        p.join(5)
+
+
+def _args(task: RunTask) -> tuple:
+    return task.run, task.machine, task.origin, task.options, task.file

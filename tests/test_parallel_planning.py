@@ -1,0 +1,148 @@
+"""Runs planned concurrently (local processes, or any executor) give the very same output as inline."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modpkm_cnc.errors import Cancelled, PlanningError
+from modpkm_cnc.interpreter import interpret
+from modpkm_cnc.kinematics import load_machine
+from modpkm_cnc.output import read_joint_stream
+from modpkm_cnc.path import PathOptions, Stop, build_path
+from modpkm_cnc.planning import PostOptions, post
+from modpkm_cnc.planning.parallel import RunTask, plan_in_order
+from modpkm_cnc.planning.post import default_origin
+from modpkm_cnc.planning.topp import PlanOptions
+from modpkm_cnc.planning.window import plan_run
+
+SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
+# Runs of different lengths between exact stops, so that planners finish out of order.
+STAIRS = "G21 G90 G94 G61\n" + "".join(
+    f"G1 X{(-1) ** k * (5 + 7 * (k % 5)):.1f} Y{k * 3 - 30:.1f} F{3000 + 500 * k}\n" for k in range(16)
+) + "M2\n"
+
+
+class Recording(Executor):
+    """Threads, recording how many tasks are in flight at most; completes tasks in reverse order of
+    submission within each burst so that the order of results is really put to the test."""
+
+    def __init__(self) -> None:
+        self.pool = ThreadPoolExecutor(3)
+        self.in_flight = self.most = self.submitted = 0
+        self.lock = threading.Lock()
+
+    def submit(self, fn, *args, **kwargs) -> Future:
+        with self.lock:
+            self.submitted += 1
+            self.in_flight += 1
+            self.most = max(self.most, self.in_flight)
+        future = self.pool.submit(fn, *args, **kwargs)
+
+        def done(_: Future) -> None:
+            with self.lock:
+                self.in_flight -= 1
+
+        future.add_done_callback(done)
+        return future
+
+    def shutdown(self, wait: bool = True, **kwargs) -> None:
+        self.pool.shutdown(wait, **kwargs)
+
+
+def _items(text: str, machine):
+    options = PathOptions(path_tolerance=machine.path_tolerance,
+                          orientation_tolerance=machine.orientation_tolerance, machine=machine.name)
+    return build_path(interpret("stairs.ngc", text=text), axes=machine.axes, options=options, source="s")
+
+
+def test_plans_come_back_in_program_order_equal_to_inline_with_bounded_look_ahead():
+    machine = load_machine("biglide2")
+    origin = default_origin(machine)
+    options = PlanOptions()
+    inline = [plan_run(item, machine, origin, options, "s") for item in _items(STAIRS, machine)
+              if not isinstance(item, Stop)]
+    executor = Recording()
+    got = [(item, plan) for item, plan in plan_in_order(
+        _items(STAIRS, machine), lambda run: RunTask(run, machine, origin, options, "s"),
+        is_run=lambda item: not isinstance(item, Stop), executor=executor, depth=3)]
+    plans = [plan for item, plan in got if plan is not None]
+    assert len(plans) == len(inline) >= 10
+    assert all((plan is None) == isinstance(item, Stop) for item, plan in got)
+    for a, b in zip(plans, inline, strict=True):
+        assert a.space.run is not None and a.space.machine is machine
+        for key in ("s", "sd", "sdd", "t"):
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    assert executor.submitted == len(inline)
+    assert 2 <= executor.most <= 3  # planned ahead, but never more than ``depth`` runs
+    executor.shutdown()
+
+
+def test_a_single_run_never_starts_planners(tmp_path):
+    started = []
+
+    def factory():
+        started.append(1)
+        raise AssertionError("no executor wanted for one run")
+
+    machine = load_machine("biglide2")
+    origin = default_origin(machine)
+    text = "G21 G90 G94\nG1 X10 Y5 F3000\nG1 X20 Y0\nM2\n"
+    out = list(plan_in_order(_items(text, machine),
+                             lambda run: RunTask(run, machine, origin, PlanOptions(), "s"),
+                             is_run=lambda item: not isinstance(item, Stop), executor=factory))
+    assert sum(plan is not None for _, plan in out) == 1 and not started
+
+
+@pytest.mark.parametrize("sample, machine", [("contour3", "biglide3"), ("pocket3", "biglide3")])
+def test_post_on_two_processes_writes_the_same_stream_as_on_one(tmp_path, sample, machine):
+    program = SAMPLES / f"{sample}.ngc"
+    one = post(program, machine, tmp_path / "one.mcap", planners=1)
+    two = post(program, machine, tmp_path / "two.mcap", planners=2)
+    assert one.runs >= 5
+    a, b = read_joint_stream(tmp_path / "one.mcap"), read_joint_stream(tmp_path / "two.mcap")
+    for key in ("t", "q", "qd", "qdd"):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    da, db = one.to_dict(), two.to_dict()
+    for d in (da, db):
+        d.pop("compute_time_s"), d.pop("output")
+    assert da == db
+    assert not multiprocessing.active_children()  # the planners are gone with the job
+
+
+def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path):
+    program = SAMPLES / "bad_out_of_workspace.ngc"
+    text = program.read_text().replace("\nG1 X300\n", "\nG4 P0.1\nG1 X100 Y20\nG4 P0.1\nG1 X300\n")
+    errors = []
+    for n in (1, 2):
+        out = tmp_path / f"{n}.mcap"
+        with pytest.raises(PlanningError) as info:
+            post(program.name, "biglide3", out, text=text, planners=n)
+        errors.append(str(info.value))
+        assert not out.exists()
+    assert errors[0] == errors[1] and ":16:" in errors[0] and "stroke" in errors[0]
+    assert not multiprocessing.active_children()
+
+
+def test_cancel_stops_the_planners_at_once(tmp_path):
+    calls = []
+
+    def cancelled() -> bool:
+        calls.append(1)
+        return len(calls) > 3
+
+    with pytest.raises(Cancelled):
+        post("stairs.ngc", "biglide2", tmp_path / "c.mcap", text=STAIRS, planners=2, cancelled=cancelled,
+             options=PostOptions(servo_rate=200.0))
+    assert not (tmp_path / "c.mcap").exists()
+    assert not multiprocessing.active_children()
+
+
+def test_planners_must_be_positive(tmp_path):
+    with pytest.raises(PlanningError, match="planners"):
+        post("stairs.ngc", "biglide2", tmp_path / "x.mcap", text=STAIRS, planners=0)
