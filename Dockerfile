@@ -12,7 +12,7 @@ WORKDIR /app
 COPY pyproject.toml README.md LICENSE constraints.txt ./
 COPY modpkm_cnc ./modpkm_cnc
 COPY machines ./machines
-RUN pip install -c constraints.txt . \
+RUN pip install -c constraints.txt ".[distributed]" \
     && useradd --create-home --uid 10001 modpkm \
     && mkdir /data && chown modpkm:modpkm /data
 

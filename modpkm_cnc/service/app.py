@@ -16,7 +16,7 @@ import logging
 import re
 import secrets
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,6 +76,10 @@ class Settings:
     checks: int = 1  # checker processes (G-code checks before queueing)
     check_timeout: float = 30.0  # s a check may take before it is killed and the job refused
     poll: float = 0.1  # s between queue polls of an idle worker
+    planners: int = 1  # processes planning the runs of one job (embedded backend)
+    backend: Literal["embedded", "celery"] = "embedded"
+    broker: str | None = None  # celery: the Redis URL (broker, results and job store)
+    stale: float = 30.0  # celery: s without a heartbeat before a running job's worker counts as lost
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,8 @@ class _State:
     results: Path
     pool: WorkerPool | None
     checker: Checker
+    dispatch: Callable[[str], None] = lambda job_id: None  # wakes a worker for a queued job
+    workers: Callable[[], int] = lambda: 0  # workers (embedded) or worker hosts (celery) alive
 
 
 def lock_data_dir(data_dir: Path):
@@ -110,6 +116,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     """The application; the store, recovery and the workers start with its lifespan."""
     settings = settings or Settings()
 
+    if settings.backend == "celery":
+        return _create(settings, _celery_lifespan(settings))
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         data = settings.data_dir
@@ -126,11 +135,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             clean_results(store, data / "results")
             if settings.workers > 0:
                 config = WorkerConfig(str(store.path), str(data / "results"), settings.pipeline,
-                                      poll=settings.poll)
+                                      poll=settings.poll, planners=settings.planners)
                 pool = WorkerPool(store, config, settings.workers, max_attempts=settings.max_attempts,
                                   cancel_grace=settings.cancel_grace)
                 pool.start()
-            app.state.s = _State(settings, store, pipeline, data / "results", pool, checker)
+            app.state.s = _State(settings, store, pipeline, data / "results", pool, checker,
+                                 workers=pool.alive if pool else lambda: 0)
             yield
         finally:
             if pool is not None:
@@ -139,13 +149,65 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 checker.close()
             lock.close()
 
+    return _create(settings, lifespan)
+
+
+def _create(settings: Settings, lifespan) -> FastAPI:
     app = FastAPI(
         title="modpkm-cnc", version=__version__, lifespan=lifespan, max_body_size=settings.max_body,
         description="Jobs of the modpkm-cnc postprocessor: G-code + machine -> servo-rate joint setpoints.",
     )
     _routes(app)
     _document_job_body(app)
+    if settings.backend == "celery":
+        import redis
+
+        @app.exception_handler(redis.ConnectionError)
+        async def broker_down(request: Request, exc: Exception) -> JSONResponse:
+            return JSONResponse({"detail": "the job store (Redis) is not reachable; try again"},
+                                status_code=503, headers={"Retry-After": "5"})
     return app
+
+
+def _celery_lifespan(settings: Settings):
+    """The distributed backend: jobs in Redis, run by ``modpkm-cnc worker`` hosts (no local workers);
+    results in the shared ``<data dir>/results``."""
+    from modpkm_cnc.service import distributed
+
+    if not settings.broker:
+        raise ModpkmError("the celery backend needs a broker URL (--broker redis://HOST:PORT/DB)")
+    config = distributed.Config(broker=settings.broker, data_dir=settings.data_dir,
+                                pipeline=settings.pipeline, max_attempts=settings.max_attempts,
+                                stale=settings.stale)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        distributed.configure(config)
+        try:
+            config.results.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ModpkmError(f"{config.data_dir}: cannot use as data folder: {exc.strerror or exc}") \
+                from None
+        store = config.store()
+        try:
+            await run_in_threadpool(store.ping)
+        except Exception as exc:
+            raise ModpkmError(f"cannot reach the broker at {settings.broker}: {exc}") from None
+        pipeline = load_pipeline(settings.pipeline)
+        await run_in_threadpool(pipeline.machines)
+        checker = Checker(settings.pipeline, settings.checks, settings.check_timeout)
+        reaper = distributed.Reaper(store, settings.max_attempts, every=max(0.5, settings.stale / 3))
+        reaper.start()
+        try:
+            app.state.s = _State(settings, store, pipeline, config.results, None, checker,  # type: ignore[arg-type]
+                                 dispatch=distributed.dispatch,
+                                 workers=lambda: distributed.worker_hosts(store))
+            yield
+        finally:
+            reaper.stop()
+            checker.close()
+
+    return lifespan
 
 
 async def _state(request: Request) -> _State:  # async: no thread-pool hop for a lookup
@@ -231,7 +293,7 @@ async def _read_job(request: Request) -> JobIn:
 def _routes(app: FastAPI) -> None:
     @app.get("/healthz", response_model=HealthOut, tags=["service"])
     def healthz(s: St) -> HealthOut:
-        return HealthOut(status="ok", workers=s.pool.alive() if s.pool else 0, jobs=s.store.counts())
+        return HealthOut(status="ok", workers=s.workers(), jobs=s.store.counts())
 
     @app.get("/machines", response_model=list[MachineOut], tags=["machines"])
     def machines(s: St) -> list[MachineOut]:
@@ -261,6 +323,13 @@ def _routes(app: FastAPI) -> None:
                 s.settings.max_queue)
         except QueueFull as exc:
             raise HTTPException(429, str(exc), headers={"Retry-After": "5"}) from None
+        try:
+            await run_in_threadpool(s.dispatch, stored.id)
+        except Exception as exc:
+            log.error("job %s: cannot be dispatched: %s", stored.id, exc)
+            await run_in_threadpool(s.store.request_cancel, stored.id)
+            raise HTTPException(503, "the job queue is not reachable; try again",
+                                headers={"Retry-After": "5"}) from None
         return JSONResponse(JobOut.of(stored).model_dump(mode="json"), status_code=202,
                             headers={"Location": f"/jobs/{stored.id}"})
 

@@ -10,6 +10,7 @@ pipeline (atomically) and named in the job row only when the job succeeded.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -41,6 +42,7 @@ class WorkerConfig:
     pipeline: str | None = None  # "module:attribute"; None = the real postprocessor
     parent_pid: int = 0
     poll: float = 0.1  # s between queue polls when idle
+    planners: int = 1  # processes planning the runs of one job
 
 
 def error_info(exc: BaseException) -> dict[str, Any]:
@@ -117,7 +119,8 @@ def worker_main(config: WorkerConfig) -> None:
     """Entry point of a worker process: claim and run jobs until the parent is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the server's to handle
     logging.basicConfig(level=logging.INFO, format="%(asctime)s worker %(process)d %(message)s")
-    store, pipeline = JobStore(config.db_path, durable=False), load_pipeline(config.pipeline)
+    store = JobStore(config.db_path, durable=False)
+    pipeline = load_pipeline(config.pipeline, config.planners)
     results = Path(config.results_dir)
 
     def alive() -> bool:
@@ -142,8 +145,7 @@ class WorkerPool:
     def __init__(self, store: JobStore, config: WorkerConfig, count: int, *, max_attempts: int = 3,
                  cancel_grace: float = 10.0) -> None:
         self.store, self.count = store, count
-        self.config = WorkerConfig(config.db_path, config.results_dir, config.pipeline, os.getpid(),
-                                   config.poll)
+        self.config = dataclasses.replace(config, parent_pid=os.getpid())
         self.max_attempts, self.cancel_grace = max_attempts, cancel_grace
         self._ctx = multiprocessing.get_context("spawn")
         self._procs: list[multiprocessing.process.BaseProcess] = []
@@ -159,7 +161,10 @@ class WorkerPool:
         self._thread.start()
 
     def _spawn(self) -> multiprocessing.process.BaseProcess:
-        p = self._ctx.Process(target=worker_main, args=(self.config,), name="modpkm-worker", daemon=True)
+        # A worker planning on several processes must be allowed children: then it is not a daemon,
+        # and stops on its own when the server is gone, or when stop() terminates it.
+        p = self._ctx.Process(target=worker_main, args=(self.config,), name="modpkm-worker",
+                              daemon=self.config.planners == 1)
         p.start()
         return p
 

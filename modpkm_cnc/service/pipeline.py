@@ -69,10 +69,15 @@ def check_axes(program_name: str, moves, axes: tuple[str, ...]) -> None:
 
 
 class RealPipeline:
-    """The postprocessor itself: :mod:`modpkm_cnc.kinematics`, ``interpreter`` and ``planning``."""
+    """The postprocessor itself: :mod:`modpkm_cnc.kinematics`, ``interpreter`` and ``planning``.
 
-    def __init__(self) -> None:
+    ``planners``: what plans the runs of one job (see :func:`modpkm_cnc.planning.post`): a number of
+    local processes, or an executor (the distributed backend's Celery sub-tasks).
+    """
+
+    def __init__(self, planners: Any = 1) -> None:
         self._loaded: dict[str, Any] = {}  # parsed machine files by catalog name
+        self.planners = planners
 
     def machines(self) -> tuple[str, ...]:
         from modpkm_cnc.kinematics import list_machines
@@ -103,7 +108,7 @@ class RealPipeline:
 
         opts = {k: (tuple(v) if isinstance(v, list) else v) for k, v in options.items() if v is not None}
         summary = post(program_name, machine, output, text=text, options=PostOptions(**opts),
-                       progress=progress, cancelled=cancelled).to_dict()
+                       progress=progress, cancelled=cancelled, planners=self.planners).to_dict()
         summary.pop("output", None)  # a path on the server is none of the client's business
         return summary
 
@@ -114,10 +119,11 @@ class RealPipeline:
         return np.asarray(self._load(machine).forward(joints), dtype=float)
 
 
-def load_pipeline(spec: str | None) -> Pipeline:
-    """``None`` -> :class:`RealPipeline`; ``"module:attribute"`` -> that object (operator setting only)."""
+def load_pipeline(spec: str | None, planners: Any = 1) -> Pipeline:
+    """``None`` -> :class:`RealPipeline` (with ``planners``); ``"module:attribute"`` -> that object
+    (operator setting only)."""
     if not spec:
-        return RealPipeline()
+        return RealPipeline(planners)
     module, _, attr = spec.partition(":")
     obj = getattr(importlib.import_module(module), attr)
     return obj() if isinstance(obj, type) else obj
