@@ -81,9 +81,10 @@ def plan_in_order(
     """``(item, plan)`` for every item in order (``plan`` None for a stop).
 
     ``executor`` None: each run is planned here when it is reached. Otherwise up to ``depth`` runs are
-    planned ahead on it; a callable is called for the executor only once a second run is waiting, so a
-    single-run program never starts one. A failed run raises when it is reached in order, as it would
-    inline; the runs planned ahead of it are cancelled.
+    planned ahead on it, and a run reached before its planner started on it is planned here (so this
+    is never slower than inline by more than the hand-over); a callable is called for the executor only
+    once a second run is waiting, so a single-run program never starts one. A failed run raises when it
+    is reached in order, as it would inline; the runs planned ahead of it are cancelled.
     """
     if executor is None:
         for item in items:
@@ -125,7 +126,9 @@ def plan_in_order(
             plan = None
             if task is not None:
                 waiting -= 1
-                if future is None:  # a single run in view: not worth another process
+                # Not started anywhere yet (or a single run in view): plan it here rather than wait
+                # idle for it; the planners meanwhile work on the runs ahead.
+                if future is None or future.cancel():
                     plan = plan_run(*_args(task))
                 else:
                     plan = dataclasses.replace(future.result(), space=task.space())

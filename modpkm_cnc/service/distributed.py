@@ -142,6 +142,9 @@ class _Remote:
             self.async_result.forget()
 
     def cancel(self) -> bool:
+        """Revoke the sub-task if no worker has started it (True: the caller plans the run itself)."""
+        if self.async_result.state != "PENDING":
+            return False
         self.async_result.revoke()
         return True
 
@@ -188,7 +191,8 @@ def run_job_task(job_id: str) -> str:
     return "done" if done else "lost"
 
 
-@celery_app.task(name="modpkm.plan_run", acks_late=True, resultrepr_maxsize=80)  # a plan is no log line
+@celery_app.task(name="modpkm.plan_run", acks_late=True, track_started=True,
+                 resultrepr_maxsize=80)  # a plan is no log line
 def plan_run_task(task: RunTask):
     return plan_task(task)
 
