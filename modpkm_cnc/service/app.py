@@ -53,6 +53,7 @@ from modpkm_cnc.service.models import (
     State,
 )
 from modpkm_cnc.service.pipeline import Pipeline, iter_samples, load_pipeline
+from modpkm_cnc.service.results import FolderResults
 from modpkm_cnc.service.store import TERMINAL, Job, JobStore, QueueFull
 
 log = logging.getLogger("modpkm_cnc.service")
@@ -239,8 +240,8 @@ def _job(s: St, job_id: Annotated[JobId, PathParam()]) -> Job:
 def _result(s: St, job: Annotated[Job, Depends(_job)]) -> tuple[Job, Path]:
     if job.state != "succeeded" or not job.result:
         raise HTTPException(409, f"the job is {job.state}: there is no result")
-    path = s.results / job.id / job.result
-    if not path.is_file():
+    path = FolderResults(s.results).open(job.id, job.result)
+    if path is None:
         raise HTTPException(410, "the result file has been removed from the server")
     return job, path
 

@@ -4,8 +4,9 @@ Workers are ``spawn`` processes (no state inherited from the API process) that p
 Progress and cancellation go through the store only. A worker stops on its own when its parent (the
 server) is gone, so after a ``kill -9`` of the server no orphan keeps writing; a restarted server
 re-queues what was running (:meth:`JobStore.recover`) and the owner token keeps any straggler from
-touching the new attempt. Results are written as ``<results>/<job id>/<owner token>.mcap`` by the
-pipeline (atomically) and named in the job row only when the job succeeded.
+touching the new attempt. Results go to a :class:`~modpkm_cnc.service.results.ResultStore` (here the folder
+``<results>/<job id>/<owner token>.mcap``), written by the pipeline atomically and named in the job
+row only when the job succeeded.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any
 
 from modpkm_cnc.errors import Cancelled, ModpkmError
 from modpkm_cnc.service.pipeline import Pipeline, load_pipeline
+from modpkm_cnc.service.results import FolderResults, ResultStore
 from modpkm_cnc.service.store import Job, JobStore
 
 log = logging.getLogger("modpkm_cnc.service")
@@ -86,12 +88,13 @@ class _Reporter:
         return self._stop
 
 
-def run_job(store: JobStore, pipeline: Pipeline, job: Job, results_dir: Path,
+def run_job(store: JobStore, pipeline: Pipeline, job: Job, results: ResultStore | Path,
             alive: Callable[[], bool] = lambda: True) -> bool:
-    """Run one claimed job to its end state; False if the job was taken away from this worker."""
-    folder = results_dir / job.id
-    folder.mkdir(parents=True, exist_ok=True)
-    output = folder / f"{job.owner}.mcap"
+    """Run one claimed job to its end state; False if the job was taken away from this worker.
+    ``results``: the results store (a folder path means :class:`FolderResults` there)."""
+    if isinstance(results, str | os.PathLike):
+        results = FolderResults(Path(results))
+    output = results.output_path(job.id, job.owner or "result")
     reporter = _Reporter(store, job, alive)
     try:
         summary = pipeline.post(job.program_name, job.machine, output, text=job.program or "",
@@ -99,19 +102,20 @@ def run_job(store: JobStore, pipeline: Pipeline, job: Job, results_dir: Path,
                                 cancelled=reporter.cancelled)
         if not output.is_file():
             raise ModpkmError("the postprocessor finished without writing a result")
+        name = results.publish(job.id, output)
     except Cancelled:
-        output.unlink(missing_ok=True)
+        results.discard(job.id, output)
         if not alive():  # not a user's cancel: the server is gone and its successor re-queues the job
             return False
         return store.finish(job, "cancelled")
     except Exception as exc:  # a failed job must never take the worker down
-        output.unlink(missing_ok=True)
+        results.discard(job.id, output)
         if not isinstance(exc, ModpkmError):
             log.exception("job %s: unexpected error", job.id)
         return store.finish(job, "failed", error=error_info(exc))
-    done = store.finish(job, "succeeded", summary=summary, result=output.name)
+    done = store.finish(job, "succeeded", summary=summary, result=name)
     if not done:
-        output.unlink(missing_ok=True)
+        results.discard(job.id, output)
     return done
 
 
