@@ -134,7 +134,10 @@ def test_a_job_that_keeps_crashing_its_worker_ends_failed(standin):
 def test_a_broker_restart_loses_no_acknowledged_job(cluster, standin):
     locations = [_submit(standin, f"(standin seconds=1.5)\nG0 X{i} Y0\nM2\n") for i in range(4)]
     _wait(standin, locations[0], states=("running", "succeeded"))
-    cluster["redis"].restart()  # two are running, two are queued
+    cluster["redis"].stop()  # two are running, two are queued
+    down = standin.get(locations[0])
+    assert down.status_code == 503 and down.headers["retry-after"] == "5"
+    cluster["redis"].start()
     jobs = [_wait(standin, location, timeout=90) for location in locations]
     assert [j["state"] for j in jobs] == ["succeeded"] * 4, jobs
 
