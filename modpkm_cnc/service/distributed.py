@@ -19,6 +19,7 @@ Sub-tasks carry runs and plans as pickles: the broker must be reachable only by 
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import signal
@@ -173,19 +174,25 @@ class _Heartbeat:
         self.thread.join()
 
 
+@functools.cache
+def _worker_state() -> tuple[Config, RedisJobStore, Any]:
+    """What a worker process keeps from job to job: settings, store connection, loaded machines."""
+    config = Config.from_environ()
+    planners = CeleryPlanners(celery_app, config.run_timeout)
+    return config, config.store(), load_pipeline(config.pipeline, planners)
+
+
 @celery_app.task(name="modpkm.run_job", acks_late=True, ignore_result=True)
 def run_job_task(job_id: str) -> str:
     """Run one job if the store gives it to this process; returns how it went (for the log)."""
     from modpkm_cnc.service.jobs import run_job
 
-    config = Config.from_environ()
-    store = config.store()
+    config, store, pipeline = _worker_state()
     what, job = store.claim(job_id, os.getpid(), config.max_attempts)
     if job is None:
         log.info("job %s: not run here (%s)", job_id, what)
         return what
     log.info("job %s: attempt %d on %s", job.id, job.attempts, job.machine)
-    pipeline = load_pipeline(config.pipeline, CeleryPlanners(celery_app, config.run_timeout))
     with _Heartbeat(store, job, config.heartbeat) as beat:
         done = run_job(store, pipeline, job, config.results, alive=lambda: not beat.lost)
     return "done" if done else "lost"
