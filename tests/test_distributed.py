@@ -146,6 +146,7 @@ def test_results_identical_to_the_embedded_backend(cluster, tmp_path):
     """The real pipeline: runs planned as sub-tasks on both hosts' runs nodes, stitched in order."""
     from modpkm_cnc.output import read_joint_stream
     from modpkm_cnc.planning import post
+    from modpkm_cnc.service.app import Settings, create_app
 
     data = cluster["data"]
     hosts = [WorkerHost(cluster["redis"].url, data, f"r{i}", cluster["root"] / f"r{i}.log", stale=STALE)
@@ -163,15 +164,23 @@ def test_results_identical_to_the_embedded_backend(cluster, tmp_path):
             (tmp_path / "celery.mcap").write_bytes(client.get(job["links"]["result.mcap"]).content)
             bad = _wait(client, _submit(client, (SAMPLES / "bad_out_of_workspace.ngc").read_text(),
                                         machine="biglide3"), timeout=120)
+        # The embedded backend: the same job through the API on SQLite and a local worker process.
+        with TestClient(create_app(Settings(data_dir=tmp_path / "embedded", workers=1, poll=0.02))) as local:
+            done = _wait(local, _submit(local, program, machine="biglide3"), timeout=120)
+            assert done["state"] == "succeeded", done
+            (tmp_path / "service.mcap").write_bytes(local.get(done["links"]["result.mcap"]).content)
         embedded = post("t.ngc", "biglide3", tmp_path / "embedded.mcap", text=program, planners=1)
-        a, b = read_joint_stream(tmp_path / "celery.mcap"), read_joint_stream(tmp_path / "embedded.mcap")
-        for key in ("t", "q", "qd", "qdd"):
-            np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+        a = read_joint_stream(tmp_path / "celery.mcap")
+        for other in ("service.mcap", "embedded.mcap"):
+            b = read_joint_stream(tmp_path / other)
+            for key in ("t", "q", "qd", "qdd"):
+                np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
         expected = embedded.to_dict()
         for key in ("output", "compute_time_s"):
             expected.pop(key)
         got = {k: v for k, v in job["summary"].items() if k != "compute_time_s"}
         assert got == json.loads(json.dumps(expected))
+        assert {k: v for k, v in done["summary"].items() if k != "compute_time_s"} == got
         assert embedded.runs >= 5
         assert bad["state"] == "failed" and bad["error"]["type"] == "PlanningError"
         assert bad["error"]["line"] == 13 and "stroke" in bad["error"]["message"]
