@@ -32,7 +32,7 @@ class PlanOptions:
     ds_max: float = 2.0           # longest stage, mm of path
     dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
     min_stages_per_piece: int = 1
-    min_stages_per_blend: int = 1  # more did not reduce re-solves on corpus CAM programs (LHchips4)
+    stages_per_limited_blend: int = 12  # on blends where the acceleration limits bind (run_gridpoints)
     min_stages_per_run: int = 32  # short runs are all acceleration: a coarse grid would cost ~1 % of time
     max_stages_per_piece: int = 20_000
     window_stages: int = 600      # stages committed per window

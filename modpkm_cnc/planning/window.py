@@ -51,24 +51,34 @@ def feed_caps(run, s: np.ndarray, override: float) -> np.ndarray:
 
 
 def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
-    """Gridpoints (mm): every piece break, stages <= ``ds_max`` and <= ``dtheta`` of joint-space turning.
+    """Gridpoints (mm): every piece break, stages <= ``ds_max`` and <= ``dtheta`` of joint-space turning,
+    and ``stages_per_limited_blend`` on blends where the actuator accelerations limit the speed.
 
-    The turning of a piece is estimated at its midpoint as |q''|/|q'| x length (1/mm x mm).
+    The turning of a piece is estimated at its midpoint as |q''|/|q'| x length (1/mm x mm). A blend's
+    curvature rises from zero to its peak and back, so where it limits the speed (|q''| x the speed cap²
+    reaches amax at the midpoint) the optimal ṡ² dips across it; with a few stages the affine ṡ² of each
+    stage cannot follow the dip and costs time (1.7 % on simultaneous5 with one stage per blend).
     """
     b = piece_breaks(space.run)
     length = np.diff(b)
+    mid = 0.5 * (b[:-1] + b[1:])
     ds_max = min(opts.ds_max, b[-1] / opts.min_stages_per_run)
+    kinds, index = getattr(space.run, "kinds", None), getattr(space.run, "piece_index", None)
+    blend = np.zeros(length.size, dtype=bool)
+    if kinds is not None and index is not None:
+        blend = np.array([k == "blend" for k in kinds])[index(mid)]
+    vmax = np.asarray(space.machine.vmax, dtype=float)
+    amax = np.asarray(space.machine.amax, dtype=float)
     counts = np.empty(length.size, dtype=np.int64)
     for k in range(0, length.size, opts.pose_chunk):
         sl = slice(k, k + opts.pose_chunk)
-        _, dq, ddq = space.derivatives(0.5 * (b[:-1][sl] + b[1:][sl]))
+        _, dq, ddq = space.derivatives(mid[sl])
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
         n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
+        xcap = speed_caps(dq, vmax, feed_caps(space.run, mid[sl], opts.feed_override))
+        limited = blend[sl] & (np.max(np.abs(ddq) / amax, axis=1) * xcap >= 1.0)
+        n = np.where(limited, np.maximum(n, opts.stages_per_limited_blend), n)
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
-    kinds, index = getattr(space.run, "kinds", None), getattr(space.run, "piece_index", None)
-    if kinds is not None and index is not None:
-        blend = np.array([k == "blend" for k in kinds])[index(0.5 * (b[:-1] + b[1:]))]
-        counts[blend] = np.maximum(counts[blend], opts.min_stages_per_blend)
     grid = subdivide(b, counts)
     return np.union1d(grid, _end_grading(space, grid, opts))
 
