@@ -15,12 +15,19 @@ throughput and memory. One run; prints a Markdown table (medians where there are
 (b) **Gap**: our plan against our own solve on a grid ``--fine`` times finer (stage length and turning),
     (T_ours - T_fine) / T_fine in %.
 (c) **End to end**: ``post`` at 1 kHz to a temporary MCAP (interpret, path, plan, sample, check,
-    write): G-code lines and machining seconds per CPU second of the process (median of 3).
+    write): G-code lines and machining seconds per CPU second of the process (median of 3), on the
+    sample programs and the corpus CAM programs (full mode), with medians per group. Lines per second
+    mean little on a program of few long moves (pocket3: 146 lines, 48 s of machining); the target is
+    meant for CAM output of many short lines. The import of the pipeline (toppra, scipy, ...) is measured
+    once in a fresh process and not counted per program: a service worker imports once.
 (d) **Memory**: peak RSS of a fresh process posting a program once and the same program four times
     over (one text), to show that memory does not grow with the program.
 
 Corpus programs are read from ``../shared/gcode-corpus`` beside the repository (skipped when absent)
 and placed with :func:`~modpkm_cnc.planning.post.fit_origin` (their extent centred in the workspace).
+None of the corpus's cam45/ programs fits biglide4 or biglide5 (rotary wraps: A is not an axis of
+biglide4, and they leave biglide5's strokes; the LinuxCNC ones use M428), so the 4- and 5-axis rows are
+the sample programs.
 """
 
 from __future__ import annotations
@@ -69,10 +76,10 @@ PROGRAMS = [
     ("cam3/fusion_3018_adaptive_slot", CORPUS / "cam3" / "fusion_3018_adaptive_slot.nc", "biglide3", True),
     ("cam3/camotics_tpl_engrave", CORPUS / "cam3" / "camotics_tpl_engrave.ngc", "biglide3", True),
 ]
-THROUGHPUT_ONLY = [
-    ("cam3/vcarve_cereal", CORPUS / "cam3" / "vcarve_cereal.ngc", "biglide3", True),
-    ("cam3/cameo_iso_nnumbered", CORPUS / "cam3" / "cameo_iso_nnumbered.nc", "biglide3", True),
-]
+THROUGHPUT_ONLY = [(f"cam3/{Path(name).stem}", CORPUS / "cam3" / name, "biglide3", True) for name in (
+    "vcarve_cereal.ngc", "jscut_tball.gcode", "openvoronoi_vcarve.ngc", "LHchips4_generic_iso.ngc",
+    "cameo_iso_nnumbered.nc",
+)]
 MEMORY_PROGRAM = ("cam3/fusion_3018_adaptive_slot", CORPUS / "cam3" / "fusion_3018_adaptive_slot.nc",
                   "biglide3")
 
@@ -188,7 +195,24 @@ def end_to_end(path: Path, machine: str, origin, repeat: int = 3) -> dict[str, f
             rates.append(s.lines / cpu)
             speeds.append(s.cycle_time_s / cpu)
     return {"lines": s.lines, "lines_per_s": statistics.median(rates), "realtime": statistics.median(speeds),
-            "cycle": s.cycle_time_s, "samples": s.samples}
+            "cycle": s.cycle_time_s, "samples": s.samples, "cpu": s.lines / statistics.median(rates)}
+
+
+IMPORT_CHILD = """
+import time
+start = time.process_time()
+import modpkm_cnc.interpreter, modpkm_cnc.kinematics, modpkm_cnc.path, modpkm_cnc.planning.post
+print(time.process_time() - start)
+"""
+
+
+def import_seconds(repeat: int = 3) -> float:
+    """Median CPU seconds of a fresh process importing what ``post`` needs (the fixed cost per process)."""
+    paths = [str(REPO), os.environ.get("PYTHONPATH", "")]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in paths if p)}
+    runs = [float(subprocess.run([sys.executable, "-c", IMPORT_CHILD], capture_output=True, text=True,
+                                 check=True, env=env).stdout.split()[-1]) for _ in range(repeat)]
+    return statistics.median(runs)
 
 
 def repeated_text(path: Path, times: int) -> str:
@@ -238,7 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     throughput = programs + (THROUGHPUT_ONLY if have_corpus else [])
     base = PlanOptions()
     fine = PlanOptions(ds_max=base.ds_max / args.fine, dtheta=base.dtheta / args.fine,
-                       window_stages=int(base.window_stages * args.fine))
+                       window_stages=int(base.window_stages * args.fine),
+                       stages_per_limited_blend=int(base.stages_per_limited_blend * args.fine))
     fast = PlanOptions(feed_override=args.fast_override)
     machines: dict[str, Machine] = {}
     rows = []
@@ -257,12 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(f"done {label}", file=sys.stderr, flush=True)
 
+    imports = import_seconds(1 if args.quick else 3)
     mem = []
     if have_corpus:
         for times in (1, 4):
             mem.append((times, memory(MEMORY_PROGRAM[1], MEMORY_PROGRAM[2], times)))
 
-    report = render(rows, mem, args.fine, args.fast_override)
+    report = render(rows, mem, args.fine, args.fast_override, imports)
     print(report)
     if args.output:
         args.output.write_text(report)
@@ -277,10 +303,10 @@ def _ratio(a, b) -> float | None:
     return a / b if _num(a) and _num(b) and b > 0 else None
 
 
-def render(rows: list[dict], mem: list, fine: float, fast: float) -> str:
-    def med(xs):
+def render(rows: list[dict], mem: list, fine: float, fast: float, imports: float) -> str:
+    def med(xs, fmt: str = ".3g"):
         xs = [x for x in xs if x is not None]
-        return f"{statistics.median(xs):.3g}" if xs else "-"
+        return format(statistics.median(xs), fmt) if xs else "-"
 
     def cell(x, fmt: str) -> str:
         if x is None:
@@ -288,15 +314,18 @@ def render(rows: list[dict], mem: list, fine: float, fast: float) -> str:
         return format(x, fmt) if _num(x) else "fails"
 
     out = [
-        f"| program | machine | lines | T ours s | gap % (x{fine:g} grid) | T Cartesian s | Cartesian / ours "
-        f"| T ours s at x{fast:g} feed | T Cartesian s at x{fast:g} | Cartesian / ours at x{fast:g} "
-        "| lines per CPU s | machining s per CPU s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        f"| program | machine | T ours s | gap % (x{fine:g} grid) | T Cartesian s | Cartesian / ours "
+        f"| T ours s at x{fast:g} feed | T Cartesian s at x{fast:g} | Cartesian / ours at x{fast:g} |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     failures = []
-    gaps, r3, r5, r3f, r5f, rates, speeds = [], [], [], [], [], [], []
+    gaps, r3, r5, r3f, r5f = [], [], [], [], []
     for r in rows:
-        e2e = r["e2e"] if isinstance(r["e2e"], dict) else None
+        for key in ("ours", "fine", "cart", "ours_fast", "cart_fast", "e2e"):
+            if isinstance(r.get(key), str):
+                failures.append(f"- {r['label']}, {key}: {r[key]}")
+        if "ours" not in r:
+            continue
         gap = None
         if _num(r.get("ours")) and _num(r.get("fine")):
             gap = (r["ours"] - r["fine"]) / r["fine"] * 100
@@ -305,24 +334,41 @@ def render(rows: list[dict], mem: list, fine: float, fast: float) -> str:
         gaps.append(gap)
         (r5 if r["axes"] >= 4 else r3).append(ratio)
         (r5f if r["axes"] >= 4 else r3f).append(ratio_fast)
-        rates.append(e2e and e2e["lines_per_s"])
-        speeds.append(e2e and e2e["realtime"])
         out.append(
-            f"| {r['label']} | {r['machine']} | {e2e['lines'] if e2e else '-'} "
+            f"| {r['label']} | {r['machine']} "
             f"| {cell(r.get('ours'), '.3f')} | {cell(gap, '.3f')} | {cell(r.get('cart'), '.3f')} "
             f"| {cell(ratio, '.2f')} | {cell(r.get('ours_fast'), '.3f')} | {cell(r.get('cart_fast'), '.3f')} "
-            f"| {cell(ratio_fast, '.2f')} "
-            f"| {cell(e2e and e2e['lines_per_s'], '.0f')} | {cell(e2e and e2e['realtime'], '.1f')} |")
-        for key in ("ours", "fine", "cart", "ours_fast", "cart_fast", "e2e"):
-            if isinstance(r.get(key), str):
-                failures.append(f"- {r['label']}, {key}: {r[key]}")
+            f"| {cell(ratio_fast, '.2f')} |")
+    real = [g for g in gaps if g is not None]
     out += [
         "",
-        f"Medians: optimality gap {med(gaps)} % (target < 1 %); Cartesian / ours {med(r5)} on 4-5-axis work "
-        f"as programmed, {med(r5f)} at x{fast:g} feed (target >= 1.5); on 3-axis work {med(r3)} and "
-        f"{med(r3f)}; end to end {med(rates)} G-code lines per CPU second (target >= 10 000) and "
-        f"{med(speeds)} machining s per CPU s at 1 kHz.",
+        f"Optimality gap: median {med(gaps)} %, worst {max(real):.3g} % (target < 1 % on every program); "
+        f"Cartesian / ours {med(r5)} on 4-5-axis work as programmed, {med(r5f)} at x{fast:g} feed "
+        f"(target >= 1.5); on 3-axis work {med(r3)} and {med(r3f)}." if real else "",
+        "",
+        "| program | machine | lines | machining s | samples | CPU s | lines per CPU s "
+        "| machining s per CPU s |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
+    groups: dict[str, list[dict]] = {"sample programs": [], "corpus CAM programs": []}
+    for r in rows:
+        e = r["e2e"] if isinstance(r["e2e"], dict) else None
+        if e is None:
+            out.append(f"| {r['label']} | {r['machine']} | - | - | - | - | fails | fails |")
+            continue
+        groups["corpus CAM programs" if r["label"].startswith("cam") else "sample programs"].append(e)
+        out.append(f"| {r['label']} | {r['machine']} | {e['lines']} | {e['cycle']:.1f} | {e['samples']} "
+                   f"| {e['cpu']:.2f} | {e['lines_per_s']:.0f} | {e['realtime']:.1f} |")
+    out.append("")
+    for name, es in groups.items():
+        if es:
+            lines, cpu, cycle = (sum(e[k] for e in es) for k in ("lines", "cpu", "cycle"))
+            rate, speed = med([e["lines_per_s"] for e in es], ".0f"), med([e["realtime"] for e in es], ".1f")
+            out.append(f"End to end on the {len(es)} {name}: median {rate} G-code lines per CPU s "
+                       f"(target >= 10 000), {speed} "
+                       f"machining s per CPU s at 1 kHz; all together {lines / cpu:.0f} lines and "
+                       f"{cycle / cpu:.1f} machining s per CPU s.")
+    out.append(f"Import of the pipeline, once per process and not counted above: {imports:.2f} CPU s.")
     if failures:
         out += ["", "Failures:", *failures]
     if mem:

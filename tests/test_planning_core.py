@@ -12,9 +12,9 @@ from test_planning_core_fakes import FakeBiglide, FakeRun, straight
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import piece_breaks
-from modpkm_cnc.planning.joint_path import JointPath, JointSpace
+from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.sampling import sample_run, state_at, verify_run
-from modpkm_cnc.planning.topp import PlanOptions
+from modpkm_cnc.planning.topp import PlanOptions, ToppFailure, solve_stages, speed_caps
 from modpkm_cnc.planning.window import plan_run, run_gridpoints
 
 
@@ -241,18 +241,63 @@ def test_unblended_corner_is_rejected_with_its_line():
     assert err.value.line in (3, 4) and "corner" in str(err.value)
 
 
-# --- the toppra view of the joint path ----------------------------------------------------------
+# --- the closed-form reachability solve against one LP per stage ---------------------------------
 
-def test_joint_path_is_a_toppra_geometric_path_with_scaled_derivatives():
+def lp_topp(s, dq, ddq, amax, xcap, sd0, dq_left, ddq_left):
+    """Textbook TOPP-RA (Pham & Pham 2018), one LP in (u, x) per stage and pass (scipy's HiGHS): the
+    controllable sets K_i = max x, then the greedy forward pass max x_{i+1}. Returns (K, x)."""
+    from scipy.optimize import linprog
+
+    n = s.size - 1
+    amax = np.broadcast_to(amax, dq.shape)
+
+    def rows(i, bound):
+        d = s[i + 1] - s[i]
+        a = np.concatenate([dq[i] / amax[i], (dq_left[i + 1] + 2 * d * ddq_left[i + 1]) / amax[i + 1]])
+        b = np.concatenate([ddq[i] / amax[i], ddq_left[i + 1] / amax[i + 1]])
+        g = np.vstack([np.column_stack([a, b]), -np.column_stack([a, b]), [[2 * d, 1]], [[-2 * d, -1]]])
+        return g, np.concatenate([np.ones(2 * a.size), [bound, 0.0]]), d
+
+    K = np.zeros(n + 1)
+    for i in range(n - 1, -1, -1):
+        g, h, _ = rows(i, K[i + 1])
+        K[i] = -linprog([0, -1], A_ub=g, b_ub=h, bounds=[(None, None), (0, xcap[i])], method="highs").fun
+    x = np.zeros(n + 1)
+    x[0] = min(sd0**2, K[0])
+    for i in range(n):
+        g, h, d = rows(i, K[i + 1])
+        u = linprog([-1, 0], A_ub=g, b_ub=h, bounds=[(None, None), (x[i], x[i])], method="highs").x[0]
+        x[i + 1] = x[i] + 2 * d * u
+    return K, x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reachability_solve_matches_one_lp_per_stage(seed):
+    # A real joint path (curvy run on the fake biglide: lines, arcs, a rapid), an uneven grid with the
+    # piece breaks (where q'' jumps: left limits differ), random local tightening of the limits.
+    rng = np.random.default_rng(seed)
     space = JointSpace(curvy_run(), FakeBiglide(), ORIGIN2)
-    path = JointPath(space, 10.0, 210.0, 200.0)
-    np.testing.assert_allclose(path.path_interval, [0.0, 1.0])
-    assert path.dof == 2 and path(0.5).shape == (2,) and path(np.linspace(0, 1, 7), 2).shape == (7, 2)
-    x = np.linspace(0.013, 0.987, 30)  # avoids the piece breaks, where q'' jumps
-    h = 1e-6
-    np.testing.assert_allclose(path(x, 1), (path(x + h) - path(x - h)) / (2 * h), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(path(x, 2), (path(x + h, 1) - path(x - h, 1)) / (2 * h), rtol=1e-4,
-                               atol=1e-4)
+    s = np.unique(np.concatenate([piece_breaks(space.run), rng.uniform(0, space.length, 60)]))
+    _, dq, ddq = space.derivatives(s)
+    dq_left, ddq_left = space.derivatives(s - 1e-9)[1:]
+    machine = FakeBiglide()
+    amax = np.asarray(machine.amax, float) * rng.uniform(0.5, 1.0, (s.size, 1))
+    xcap = speed_caps(dq, np.asarray(machine.vmax, float), np.full(s.size, np.inf))
+    K, x = lp_topp(s, dq, ddq, amax, xcap, 0.0, dq_left, ddq_left)
+    sd, sdd = solve_stages(s, dq, ddq, amax, xcap, 0.0, dq_left=dq_left, ddq_left=ddq_left)
+    scale = x.max()
+    assert np.count_nonzero(np.abs(np.diff(x)) > 1e-3 * scale) > 20  # not a trivial profile
+    np.testing.assert_allclose(sd**2, x, rtol=0, atol=1e-7 * scale)
+    # From a start inside the controllable set, and rejected (not clipped) well above it.
+    k = 20
+    _, x_mid = lp_topp(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 0.9 * np.sqrt(K[k]), dq_left[k:],
+                       ddq_left[k:])
+    sd_mid, _ = solve_stages(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 0.9 * np.sqrt(K[k]),
+                             dq_left=dq_left[k:], ddq_left=ddq_left[k:])
+    np.testing.assert_allclose(sd_mid**2, x_mid, rtol=0, atol=1e-7 * scale)
+    with pytest.raises(ToppFailure, match="start speed"):
+        solve_stages(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 1.01 * np.sqrt(K[k]),
+                     dq_left=dq_left[k:], ddq_left=ddq_left[k:])
 
 
 class _Wrapped:

@@ -1,8 +1,7 @@
 """Joint-space path of one run: q(s) = IK(x(s)) with exact q'(s), q''(s).
 
 ``s`` is the run's own path parameter (mm of tool path, as ``Run.length``); poses are in the machine
-frame M (mm/deg): ``run.evaluate(s) + origin``. toppra is handed a rescaled parameter
-``sigma = (s - s0) / scale`` so that its numbers stay of order one (it fails silently on s in [0, 1000]).
+frame M (mm/deg): ``run.evaluate(s) + origin``.
 """
 
 from __future__ import annotations
@@ -11,7 +10,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from toppra.interpolator import AbstractGeometricPath
 
 
 @dataclass(frozen=True)
@@ -55,38 +53,3 @@ class JointSpace:
         # Strokes and reach were checked densely before planning; skip the per-call stroke check.
         q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2, check=False)
         return np.asarray(q), np.asarray(dq), np.asarray(ddq), d1
-
-
-class JointPath(AbstractGeometricPath):
-    """toppra view of ``space`` on [s0, s1], parameter sigma = (s - s0) / scale in [0, (s1 - s0) / scale].
-
-    Derivatives are with respect to sigma: dq/dsigma = scale · dq/ds, d²q/dsigma² = scale² · d²q/ds².
-    """
-
-    def __init__(
-        self, space: JointSpace, s0: float, s1: float, scale: float, end: float | None = None,
-    ) -> None:
-        self.space, self.s0, self.s1, self.scale = space, float(s0), float(s1), float(scale)
-        # ``end`` pins the last sigma exactly (toppra compares the grid ends with path_interval by ==)
-        self._interval = np.array([0.0, (self.s1 - self.s0) / self.scale if end is None else float(end)])
-
-    def to_s(self, sigma: np.ndarray) -> np.ndarray:
-        return self.s0 + self.scale * np.asarray(sigma, dtype=float)
-
-    def derivatives(self, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(q, dq/dsigma, d²q/dsigma²) at ``sigma`` (n,), each (n, dof)."""
-        q, dq, ddq = self.space.derivatives(np.clip(self.to_s(sigma), self.s0, self.s1))
-        return q, dq * self.scale, ddq * self.scale**2
-
-    def __call__(self, path_positions: float | np.ndarray, order: int = 0) -> np.ndarray:
-        scalar = np.isscalar(path_positions) or np.ndim(path_positions) == 0
-        values = self.derivatives(np.atleast_1d(path_positions))[order]
-        return values[0] if scalar else values
-
-    @property
-    def dof(self) -> int:
-        return self.space.dof
-
-    @property
-    def path_interval(self) -> np.ndarray:
-        return self._interval

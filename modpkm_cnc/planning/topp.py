@@ -1,11 +1,11 @@
 """One TOPP-RA solve on a stretch of a run, and the plan it produces.
 
 Units: s in mm of tool path (the run's parameter), ṡ in mm/s, s̈ in mm/s², joints in mm (or deg) and
-their rates per s / s². Inside toppra both the path parameter and time are rescaled
-(sigma = (s - s0) / Ls, tau = t / Ts) so that sigma, dsigma/dtau and its square stay of order one.
+their rates per s / s². x = ṡ² (mm²/s²), u = s̈.
 
-Between gridpoints the model is exact constant path acceleration: ṡ² is affine in s on each stage. We
-never use toppra's spline output, and we run our own forward pass (see :class:`_ExactTOPPRA`).
+Between gridpoints the model is exact constant path acceleration: ṡ² is affine in s on each stage. The
+reachability analysis (Pham & Pham, TOPP-RA, 2018) is solved in closed form for our constraints (see
+:func:`solve_stages`) instead of by toppra's per-stage LPs: the same algorithm, several times faster.
 """
 
 from __future__ import annotations
@@ -13,11 +13,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from toppra.algorithm import TOPPRA
-from toppra.algorithm.algorithm import ParameterizationReturnCode
-from toppra.constraint import DiscretizationType, LinearConstraint
 
-from modpkm_cnc.planning.joint_path import JointPath, JointSpace
+from modpkm_cnc.planning.joint_path import JointSpace
 
 
 @dataclass(frozen=True)
@@ -63,9 +60,9 @@ class RunPlan:
     margin: float
     feed_override: float = 1.0
     file: str = ""
-    solves: int = 0    # toppra solves, re-solves included
+    solves: int = 0    # TOPP-RA solves, re-solves included
     solved_gridpoints: int = 0
-    topp_seconds: float = 0.0  # wall time inside toppra (both passes), for benchmarks
+    topp_seconds: float = 0.0  # wall time inside the solver (both passes), for benchmarks
 
     @property
     def duration(self) -> float:
@@ -77,108 +74,11 @@ class RunPlan:
 
 
 class ToppFailure(Exception):
-    """toppra gave no parametrisation; ``code`` is its return code (internal, wrapped by the caller);
-    ``stage`` the stage whose LP failed, when known."""
+    """No parametrisation (internal, wrapped by the caller)."""
 
-    def __init__(self, code: str, stage: int | None = None) -> None:
-        self.code, self.stage = code, stage
+    def __init__(self, code: str) -> None:
+        self.code = code
         super().__init__(code)
-
-
-class _ActuatorConstraint(LinearConstraint):
-    """|q'u + q''x| <= amax and x <= xcap, from arrays already evaluated at the gridpoints.
-
-    Interpolation scheme: the constraint of stage i holds at s_i and at s_{i+1}. At its end the stage
-    sees the left limits q'(s_{i+1}⁻), q''(s_{i+1}⁻) (``dq_left``, ``ddq_left``): on a piece break
-    q'' jumps, and toppra's own converter would use the next piece's values there. ``xcap`` combines
-    the actuator velocity limits and the feed cap (a bound on x at each gridpoint). Rows are divided by
-    their (possibly locally tightened) limit so that F and g are the same at every gridpoint: the seidel
-    wrapper silently returns zero speeds for per-gridpoint F.
-    """
-
-    def __init__(self, dq, ddq, dq_left, ddq_left, amax, xcap) -> None:
-        super().__init__()
-        self._a, self._b = dq / amax, ddq / amax
-        self._a_left, self._b_left = dq_left / amax, ddq_left / amax
-        self._xcap = xcap
-        self.set_discretization_type(DiscretizationType.Interpolation)
-        self.identical = True
-
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
-        n, dof = self._a.shape
-        delta = np.diff(gridpoints)[:, None]
-        # row i: stage i at its start (u, x_i) and at its end (x_{i+1} = x_i + 2·Δ_i·u)
-        a = np.hstack([self._a, self._a])
-        b = np.hstack([self._b, self._b])
-        a[:-1, dof:] = self._a_left[1:] + 2 * delta * self._b_left[1:]
-        b[:-1, dof:] = self._b_left[1:]
-        # Rows are normalised (limits are 1): round-off coefficients such as 1e-14 make seidel's
-        # 2-D LP return NaN (an uncontrollable stage that is not); they mean zero.
-        for m in (a, b):
-            m[np.abs(m) < 1e-10 * max(float(np.abs(m).max()), 1.0)] = 0.0
-        eye = np.eye(dof)
-        one = np.vstack([eye, -eye])
-        F = np.block([[one, np.zeros_like(one)], [np.zeros_like(one), one]])
-        xbound = np.column_stack([np.zeros(n), self._xcap])
-        return a, b, np.zeros_like(a), F, np.ones(4 * dof), None, xbound  # (..., ubound, xbound)
-
-
-class _ExactTOPPRA(TOPPRA):
-    """TOPPRA whose forward pass keeps x_{i+1} = x_i + 2·Δ_i·u_i exactly.
-
-    toppra 0.6.10 shaves x_{i+1} by 1e-4 relative after each step; recomputing u from the shaved x then
-    over-brakes by about 1e-4·(braking distance)/Δs, i.e. several % on fine grids. We clip into the
-    controllable set instead (a numerical-noise correction) and keep the rest of the algorithm.
-    """
-
-    def forward_pass(self, x_start: float) -> np.ndarray:
-        K = self._problem_data.K
-        deltas = self.solver_wrapper.get_deltas()
-        xs = np.empty(self._N + 1)
-        xs[0] = x_start
-        self.solver_wrapper.setup_solver()
-        i, tries = 0, 0
-        # The target set of each stage is widened by rounding size: x_i often sits exactly on the edge of
-        # its controllable set (the braking curve), where the stage LP is otherwise infeasible by 1 ulp.
-        K_wide = np.column_stack([K[:, 0] * (1 - 1e-9) - 1e-15, K[:, 1] * (1 + 1e-9) + 1e-15])
-        while i < self._N:
-            res = self._forward_step(i, xs[i], K_wide[i + 1])
-            if np.isnan(res[0]):
-                # The stage LP is infeasible by rounding at the edge of the controllable set: lower x_i
-                # a little (toppra lowers it by 0.1 % at once, which on a short stage means a large
-                # spurious deceleration on the stage before), by 1e-9 relative first, then 10x more.
-                if tries >= 7:
-                    xs[i + 1:] = np.nan
-                    break
-                xs[i] *= 1 - 10.0 ** (tries - 9)
-                tries += 1
-                continue
-            tries = 0
-            xs[i + 1] = min(K[i + 1, 1], max(K[i + 1, 0], xs[i] + 2 * deltas[i] * res[0]))
-            i += 1
-        self.solver_wrapper.close_solver()
-        return xs
-
-    def solve(self, x_start: float, x_end: float) -> np.ndarray:
-        """Squared path speeds at the gridpoints; raises :class:`ToppFailure`."""
-        K = self.compute_controllable_sets(np.sqrt(x_end), np.sqrt(x_end))
-        if np.isnan(K).any():
-            stage = int(np.flatnonzero(np.isnan(K).any(axis=1)).max())
-            raise ToppFailure(str(ParameterizationReturnCode.FailUncontrollable), stage)
-        self._problem_data.K = K
-        if x_start > K[0, 1]:
-            # The caller keeps the previous window's grid on the overlap, so the start state is
-            # controllable up to rounding; anything bigger is a real failure.
-            if x_start > K[0, 1] * (1 + 1e-6) + 1e-12:
-                raise ToppFailure(f"start speed not controllable ({x_start:.6g} > {K[0, 1]:.6g})")
-            x_start = K[0, 1]
-        if x_start < K[0, 0] - 1e-9 * (K[0, 1] + 1e-12):
-            x_start = K[0, 0]  # a real lower bound (never at rest: the caller starts at rest or commits)
-        xs = self.forward_pass(x_start)
-        if np.isnan(xs).any():
-            raise ToppFailure(str(ParameterizationReturnCode.ErrForwardPassFail))
-        self._problem_data.return_code = ParameterizationReturnCode.Ok
-        return xs
 
 
 def speed_caps(dq: np.ndarray, vmax: np.ndarray, feed_cap: np.ndarray) -> np.ndarray:
@@ -188,40 +88,124 @@ def speed_caps(dq: np.ndarray, vmax: np.ndarray, feed_cap: np.ndarray) -> np.nda
     return np.minimum(joint, feed_cap) ** 2
 
 
+def stage_rows(s, dq, ddq, dq_left, ddq_left, amax, xcap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The constraints of each stage i in the plane (x, y) = (x_i, x_{i+1}), as ``c``, ``m`` (N, 2·nj)
+    and a bound ``X`` (N,) on x: every row r reads  -c_r + m_r·x <= y <= c_r + m_r·x,  and x <= X.
+
+    Stage i holds |q'u + q''x| <= amax at its start (q', q'' at s_i) and at its end (left limits at
+    s_{i+1}, where the next piece's q'' may differ), with u = (y - x) / (2Δ_i): each row is
+    |p·y + q·x| <= 1 after division by the row's (possibly locally tightened) limit. ``X`` also holds
+    ``xcap`` (N+1,) and what makes the rows satisfiable together with y >= 0 (that y range non-empty).
+    """
+    two_delta = 2 * np.diff(s)[:, None]
+    a0, b0 = dq[:-1] / amax[:-1], ddq[:-1] / amax[:-1]
+    a1, b1 = dq_left[1:] / amax[1:], ddq_left[1:] / amax[1:]
+    # start: a0·u + b0·x;  end: a1·u + b1·y  (u = (y - x) / 2Δ)
+    p = np.hstack([a0 / two_delta, a1 / two_delta + b1])
+    q = np.hstack([b0 - a0 / two_delta, -a1 / two_delta])
+    # A row whose y coefficient is negligible against the stage's others bounds x alone: solved for y it
+    # would be the difference of two huge numbers (c + m·x with c, |m| ~ 1/|p|) near x = 1/|q|.
+    flat = np.abs(p) <= 1e-10 * np.abs(p).max(axis=1, keepdims=True)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = np.where(flat, np.inf, 1 / np.abs(p))
+        m = np.where(flat, 0.0, -np.sign(p) * q * c)
+        bound = [xcap[:-1], np.min(np.where(flat, 1 / np.abs(q), np.inf), axis=1),
+                 # y_hi(x) >= 0
+                 np.min(np.where(m < 0, c / -m, np.inf), axis=1)]
+        # y_lo,r(x) <= y_hi,k(x) for every pair: (m_r - m_k)·x <= c_r + c_k
+        dm = m[:, :, None] - m[:, None, :]
+        bound.append(np.min(np.where(dm > 0, (c[:, :, None] + c[:, None, :]) / dm, np.inf), axis=(1, 2)))
+    return c, m, np.minimum.reduce(bound)
+
+
+def _lower_envelope(c, m, lo, hi, cap) -> np.ndarray:
+    """Rows (mask (N, R)) of the affine functions c + m·z that can be the smallest on [lo, hi] (N,) and
+    below ``cap`` (N,) there: the others never bind, and the scalar loops skip them."""
+    v0, v1 = c + m * lo[:, None], c + m * hi[:, None]
+    low = np.minimum(v0, v1) < cap[:, None]
+    # r dominates k where r is no larger at both ends (ties: the lower index wins)
+    r_le = (v0[:, :, None] <= v0[:, None, :]) & (v1[:, :, None] <= v1[:, None, :])
+    strict = (v0[:, :, None] < v0[:, None, :]) | (v1[:, :, None] < v1[:, None, :])
+    order = np.arange(c.shape[1])
+    tie_first = order[:, None] < order[None, :]
+    dominated = (r_le & (strict | tie_first) & low[:, :, None]).any(axis=1)
+    return low & ~dominated
+
+
+def _ragged(mask, *arrays) -> tuple[list, ...]:
+    """Per stage, the lists of the masked entries of each (N, R) array."""
+    rows, cols = np.nonzero(mask)
+    cuts = np.searchsorted(rows, np.arange(mask.shape[0] + 1)).tolist()
+    flat = [a[rows, cols].tolist() for a in arrays]
+    return tuple([f[cuts[i]:cuts[i + 1]] for i in range(mask.shape[0])] for f in flat)
+
+
 def solve_stages(
-    space: JointSpace, s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, xcap: np.ndarray, sd_start: float, sd_end: float = 0.0,
+    s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, amax: np.ndarray, xcap: np.ndarray, sd_start: float,
     dq_left: np.ndarray | None = None, ddq_left: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` to ``sd_end`` (mm/s).
+    """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` (mm/s) to rest.
 
     ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s`` (``*_left``: their left limits, different on
     piece breaks; default the same); ``amax`` (N+1, nj) or (nj,) the acceleration limit, ``xcap``
     (N+1,) the bound on ṡ² from :func:`speed_caps`.
+
+    TOPP-RA in the plane of consecutive squared speeds (x, y) = (x_i, x_{i+1}), where every constraint
+    of a stage is a band -c + m·x <= y <= c + m·x (:func:`stage_rows`). Backward pass, the controllable
+    sets [0, K_i]: the largest x with some admissible y <= K_{i+1}, i.e. K_i = min(X_i, min over rows
+    with m > 0 of (K_{i+1} + c)/m) (x = y = 0 is always admissible, so the lower end is 0). Forward
+    pass, greedy: x_{i+1} = min(K_{i+1}, min over rows of c + m·x_i). Exact up to rounding, never
+    infeasible; rows that cannot bind on a stage are dropped first (vectorised), so the scalar loops
+    see one or two rows per stage.
     """
     dq_left = dq if dq_left is None else dq_left
     ddq_left = ddq if ddq_left is None else ddq_left
     finite = xcap[np.isfinite(xcap)]
     if finite.size == 0 or finite.max() <= 0:
         raise ToppFailure("no finite speed bound on this stretch")
-    # sigma advances by 1 per stage on average and x = (dsigma/dtau)² <= 1. With sigma in [0, 1] instead,
-    # slow feeds on long windows make u = d²sigma/dtau² ~ 1e4 and seidel reports them uncontrollable.
-    stages = s.size - 1
-    ls = float(s[-1] - s[0]) / stages
-    vref = float(np.sqrt(finite.max()))
-    ts = ls / vref
-    sigma = (s - s[0]) / ls
-    sigma[-1] = float(stages)
+    n = s.size - 1
     amax = np.broadcast_to(amax, dq.shape)
-    # sigma and tau scaling: dq/dsigma = Ls·dq/ds, limits per tau: a·Ts², x_sigma = ṡ²·(Ts/Ls)².
-    constraint = _ActuatorConstraint(dq * ls, ddq * ls**2, dq_left * ls, ddq_left * ls**2, amax * ts**2,
-                                     np.minimum(xcap / vref**2, 1e8))
-    algo = _ExactTOPPRA([constraint], JointPath(space, s[0], s[-1], ls, sigma[-1]), gridpoints=sigma,
-                        solver_wrapper="seidel")
-    xs = algo.solve((sd_start / vref) ** 2, (sd_end / vref) ** 2)
-    xs = np.maximum(xs, 0.0)
-    u = np.diff(xs) / (2 * np.diff(sigma))
-    return np.sqrt(xs) * vref, u * ls / ts**2
+    c, m, X = stage_rows(s, dq, ddq, dq_left, ddq_left, amax, xcap)
+    X = np.minimum(X, finite.max())  # a stretch bounded by nothing but the feed elsewhere (rapids)
+    # Backward: K_i = min(X_i, (K_{i+1} + c)/m) over rows with m > 0, K_{i+1} in [0, X_{i+1}].
+    up = m > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(up, 1 / m, 0.0)
+        X_next = np.append(X[1:], 0.0)
+        keep = up & _lower_envelope(np.where(up, c * w, np.inf), w, np.zeros(n), X_next, X)
+    cs, ws = _ragged(keep, c, w)
+    K = [0.0] * (n + 1)
+    k = 0.0
+    for i in range(n - 1, -1, -1):
+        h = float(X[i])
+        for ci, wi in zip(cs[i], ws[i], strict=True):
+            v = (k + ci) * wi
+            if v < h:
+                h = v
+        K[i] = k = max(h, 0.0)
+    K = np.asarray(K)
+    x0 = float(sd_start) ** 2
+    if x0 > K[0]:
+        # The caller keeps the previous window's grid on the overlap, so the start state is
+        # controllable up to rounding; anything bigger is a real failure.
+        if x0 > K[0] * (1 + 1e-6) + 1e-12:
+            raise ToppFailure(f"start speed not controllable ({x0:.6g} > {K[0]:.6g})")
+        x0 = float(K[0])
+    # Forward: x_{i+1} = min(K_{i+1}, c + m·x_i) over the rows, x_i in [0, K_i].
+    keep = _lower_envelope(c, m, np.zeros(n), K[:-1], K[1:])
+    cs, ms = _ragged(keep, c, m)
+    Kl = K.tolist()
+    xs = [x0] * (n + 1)
+    x = x0
+    for i in range(n):
+        y = Kl[i + 1]
+        for ci, mi in zip(cs[i], ms[i], strict=True):
+            v = ci + mi * x
+            if v < y:
+                y = v
+        xs[i + 1] = x = max(y, 0.0)
+    xs = np.asarray(xs)
+    return np.sqrt(xs), np.diff(xs) / (2 * np.diff(s))
 
 
 def stage_times(s: np.ndarray, sd: np.ndarray) -> np.ndarray:

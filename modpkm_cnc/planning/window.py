@@ -3,10 +3,10 @@
 Each window is solved with a guaranteed stop at its end; only its first part is committed and the next
 window starts from the committed speed. The next window reuses the previous window's (possibly refined)
 gridpoints and limits on the overlap, so the committed state is controllable there by construction.
-toppra's memory and time are per window, so a long run costs linear time and bounded solver memory.
+The solver's memory and time are per window, so a long run costs linear time and bounded solver memory.
 
-Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); toppra is given
-that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
+Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); TOPP-RA is
+given that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
 stages are checked between gridpoints (exact constant-acceleration model); offending stages are halved,
 then their limits tightened locally, and the window is solved again. If that makes the committed start
 speed uncontrollable, the previous commit is re-opened and solved together with the window.
@@ -261,18 +261,12 @@ class _Planner:
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
             try:
-                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, self.vplan * tight, self.aplan * tight,
-                                       xcap, sd0, dq_left=w.dq_left, ddq_left=w.ddq_left)
+                sd, sdd = solve_stages(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0, dq_left=w.dq_left,
+                                       ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable(w) from exc
-                if exc.stage is not None and attempt < opts.max_refinements:
-                    # seidel's stage LP occasionally returns NaN on a feasible stage (degenerate rows);
-                    # splitting that stage changes the LP, which cured it in the corpus cases seen.
-                    w = _insert_midpoints(space, w, np.array([min(exc.stage, w.s.size - 2)]),
-                                          opts.feed_override, parts=2)
-                    continue
-                raise fail(space.run, self.file, w.s[0 if exc.stage is None else exc.stage],
+                raise fail(space.run, self.file, w.s[0],
                            f"TOPP-RA failed on this stretch: {exc.code}") from exc
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
