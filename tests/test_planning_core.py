@@ -284,7 +284,7 @@ def test_reachability_solve_matches_one_lp_per_stage(seed):
     amax = np.asarray(machine.amax, float) * rng.uniform(0.5, 1.0, (s.size, 1))
     xcap = speed_caps(dq, np.asarray(machine.vmax, float), np.full(s.size, np.inf))
     K, x = lp_topp(s, dq, ddq, amax, xcap, 0.0, dq_left, ddq_left)
-    sd, sdd = solve_stages(s, dq, ddq, amax, xcap, 0.0, dq_left=dq_left, ddq_left=ddq_left)
+    sd, sdd, _ = solve_stages(s, dq, ddq, amax, xcap, 0.0, dq_left=dq_left, ddq_left=ddq_left)
     scale = x.max()
     assert np.count_nonzero(np.abs(np.diff(x)) > 1e-3 * scale) > 20  # not a trivial profile
     np.testing.assert_allclose(sd**2, x, rtol=0, atol=1e-7 * scale)
@@ -292,12 +292,29 @@ def test_reachability_solve_matches_one_lp_per_stage(seed):
     k = 20
     _, x_mid = lp_topp(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 0.9 * np.sqrt(K[k]), dq_left[k:],
                        ddq_left[k:])
-    sd_mid, _ = solve_stages(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 0.9 * np.sqrt(K[k]),
+    sd_mid, _, _ = solve_stages(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 0.9 * np.sqrt(K[k]),
                              dq_left=dq_left[k:], ddq_left=ddq_left[k:])
     np.testing.assert_allclose(sd_mid**2, x_mid, rtol=0, atol=1e-7 * scale)
     with pytest.raises(ToppFailure, match="start speed"):
         solve_stages(s[k:], dq[k:], ddq[k:], amax[k:], xcap[k:], 1.01 * np.sqrt(K[k]),
                      dq_left=dq_left[k:], ddq_left=ddq_left[k:])
+
+
+def test_speeds_before_the_free_index_do_not_depend_on_what_follows():
+    # Cut the grid short (stop at gridpoint k instead of the end): the speeds up to ``free`` are those of
+    # the whole run, while the last gridpoints before the cut brake for it.
+    space = JointSpace(curvy_run(feed=400.0), FakeBiglide(), ORIGIN2)
+    s = np.linspace(0.0, space.length, 400)
+    _, dq, ddq = space.derivatives(s)
+    machine = FakeBiglide()
+    amax = np.asarray(machine.amax, float)
+    xcap = speed_caps(dq, np.asarray(machine.vmax, float), np.full(s.size, 400.0))
+    whole, _, _ = solve_stages(s, dq, ddq, amax, xcap, 0.0)
+    for k in (100, 250, 330):
+        part, _, free = solve_stages(s[:k + 1], dq[:k + 1], ddq[:k + 1], amax, xcap[:k + 1], 0.0)
+        assert 0 < free < k
+        np.testing.assert_array_equal(part[:free + 1], whole[:free + 1])
+        assert part[free + 1:].max() < whole[free + 1:k + 1].max()  # the braking the cut forces
 
 
 class _Wrapped:

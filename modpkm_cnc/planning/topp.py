@@ -32,8 +32,7 @@ class PlanOptions:
     stages_per_limited_blend: int = 12  # on blends where the acceleration limits bind (run_gridpoints)
     min_stages_per_run: int = 32  # short runs are all acceleration: a coarse grid would cost ~1 % of time
     max_stages_per_piece: int = 20_000
-    window_stages: int = 600      # stages committed per window
-    lookahead_factor: float = 1.5  # look-ahead >= this x the braking distance from the window's top speed
+    window_stages: int = 600      # stages committed per window (the look-ahead adapts, see window.py)
     max_window_stages: int = 20_000
     check_step: float = 0.5       # pose check spacing before planning, mm
     check_points_per_stage: int = 2  # interior points per stage of the planner's own limit check
@@ -143,8 +142,9 @@ def _ragged(mask, *arrays) -> tuple[list, ...]:
 def solve_stages(
     s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, amax: np.ndarray, xcap: np.ndarray, sd_start: float,
     dq_left: np.ndarray | None = None, ddq_left: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` (mm/s) to rest.
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Time-optimal ṡ (N+1,) and s̈ (N,) on gridpoints ``s`` (mm) from ``sd_start`` (mm/s) to rest, and
+    ``free``: ṡ at gridpoints 0..free does not depend on the stop at the end (-1 if every one does).
 
     ``dq``/``ddq`` (N+1, nj) are dq/ds, d²q/ds² at ``s`` (``*_left``: their left limits, different on
     piece breaks; default the same); ``amax`` (N+1, nj) or (nj,) the acceleration limit, ``xcap``
@@ -157,6 +157,11 @@ def solve_stages(
     pass, greedy: x_{i+1} = min(K_{i+1}, min over rows of c + m·x_i). Exact up to rounding, never
     infeasible; rows that cannot bind on a stage are dropped first (vectorised), so the scalar loops
     see one or two rows per stage.
+
+    ``free``: a second backward pass ends at K_N = xcap_N instead of 0. The recursion is monotone, so
+    any continuation of the path past s_N gives K_i between the two; where they meet (and from there
+    back to the start, the recursion being the same) K_i, hence the forward pass up to i, is that of
+    the whole run, whatever follows.
     """
     dq_left = dq if dq_left is None else dq_left
     ddq_left = ddq if ddq_left is None else ddq_left
@@ -172,12 +177,28 @@ def solve_stages(
     with np.errstate(divide="ignore", invalid="ignore"):
         w = np.where(up, 1 / m, 0.0)
         X_next = np.append(X[1:], 0.0)
+        X_next[-1] = xcap[-1]  # the open end of the second pass
         keep = up & _lower_envelope(np.where(up, c * w, np.inf), w, np.zeros(n), X_next, X)
     cs, ws = _ragged(keep, c, w)
+    Xl = X.tolist()
     K = [0.0] * (n + 1)
-    k = 0.0
+    k, kf, free = 0.0, float(xcap[-1]), -1
     for i in range(n - 1, -1, -1):
-        h = float(X[i])
+        h = hf = Xl[i]
+        for ci, wi in zip(cs[i], ws[i], strict=True):
+            v = (k + ci) * wi
+            if v < h:
+                h = v
+            v = (kf + ci) * wi
+            if v < hf:
+                hf = v
+        K[i] = k = max(h, 0.0)
+        kf = max(hf, 0.0)
+        if kf == k:
+            free = i
+            break
+    for i in range(free - 1, -1, -1):  # the two passes have met: one is enough
+        h = Xl[i]
         for ci, wi in zip(cs[i], ws[i], strict=True):
             v = (k + ci) * wi
             if v < h:
@@ -205,7 +226,7 @@ def solve_stages(
                 y = v
         xs[i + 1] = x = max(y, 0.0)
     xs = np.asarray(xs)
-    return np.sqrt(xs), np.diff(xs) / (2 * np.diff(s))
+    return np.sqrt(xs), np.diff(xs) / (2 * np.diff(s)), free
 
 
 def stage_times(s: np.ndarray, sd: np.ndarray) -> np.ndarray:

@@ -162,16 +162,6 @@ def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, overrid
     return merged.take(order)
 
 
-def _braking_reach(w: _Window, vmax: np.ndarray, amax: np.ndarray, factor: float) -> np.ndarray:
-    """For each gridpoint, s plus ``factor`` x the distance (mm) to stop from its top speed at its local
-    path deceleration, accumulated (cummax): a point can be committed once the window extends past it."""
-    xcap = speed_caps(w.dq, vmax, w.feed)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        decel = np.min(amax / np.abs(w.dq), axis=1)
-        distance = np.where(np.isfinite(xcap) & (decel > 0), xcap / (2 * decel), 0.0)
-    return np.maximum.accumulate(w.s + factor * distance)
-
-
 def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = None, file: str = "") -> RunPlan:
     """Time-optimal rest-to-rest plan of ``run`` on ``machine`` (origin: program zero in M, (naxes,)).
 
@@ -228,28 +218,15 @@ class _Planner:
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
 
-    def next_window(self, grid: np.ndarray, g: int, carry: _Window | None) -> tuple[_Window, int, int]:
-        """The window from ``carry`` and grid[g:stop], its ``stop`` and commit index c.
+    def window(self, grid: np.ndarray, g: int, stop: int, carry: _Window | None) -> _Window:
+        """``carry`` (kept gridpoints, refined) followed by grid[g:stop]."""
+        return _Window.join(carry, _window_arrays(self.space, grid[g:stop], self.opts.feed_override,
+                                                  self.breaks))
 
-        Grows the window until the look-ahead past the commit point covers the braking distance.
-        """
-        opts = self.opts
-        held = 0 if carry is None else carry.s.size
-        extra = max(opts.window_stages + max(opts.window_stages // 8, 16) - held, 16)
-        while True:
-            stop = min(grid.size, g + extra)
-            w = _Window.join(carry, _window_arrays(self.space, grid[g:stop], opts.feed_override,
-                                                   self.breaks))
-            if stop == grid.size:
-                return w, stop, w.s.size - 1
-            reach = _braking_reach(w, self.vplan, self.aplan, opts.lookahead_factor)
-            c = int(np.searchsorted(reach, w.s[-1], side="right")) - 1
-            if c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
-                return w, stop, max(min(c, opts.window_stages), 1)
-            extra *= 2
-
-    def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
-        """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
+    def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray, int]:
+        """Solve ``w`` from ``sd0`` to rest; refine until the stages up to ``s_commit`` pass the dense
+        check. Returns the refined window, ṡ, s̈ and the index up to which ṡ is free of the stop at
+        the window's end (:func:`solve_stages`)."""
         opts, space = self.opts, self.space
         # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
         derivs = self.derivs
@@ -261,8 +238,8 @@ class _Planner:
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
             try:
-                sd, sdd = solve_stages(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0, dq_left=w.dq_left,
-                                       ddq_left=w.ddq_left)
+                sd, sdd, free = solve_stages(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0,
+                                             dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable(w) from exc
@@ -281,7 +258,7 @@ class _Planner:
             ratios = ratios_all[:c]
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
-                return w, sd, sdd
+                return w, sd, sdd, free
             if attempt == opts.max_refinements:
                 k = bad[np.argmax(ratios[bad])]
                 raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
@@ -298,16 +275,22 @@ class _Planner:
         raise AssertionError("unreachable")
 
     def plan(self, grid: np.ndarray) -> RunPlan:
+        opts = self.opts
         commits: list[_Commit] = []
         carry: _Window | None = None
         g, sd0 = 0, 0.0
+        ahead = max(opts.window_stages // 8, 16)  # look-ahead past the commit point, stages
         while True:
-            w, stop, c = self.next_window(grid, g, carry)
-            s_commit = w.s[c]
+            held = 0 if carry is None else carry.s.size
+            stop = min(grid.size, g + max(opts.window_stages + ahead - held, 16))
+            w = self.window(grid, g, stop, carry)
+            s_commit = None
             while True:
+                end = stop == grid.size
+                if end or s_commit is None:
+                    s_commit = w.s[-1] if end else w.s[min(opts.window_stages, w.s.size - 2)]
                 try:
-                    w, sd, sdd = self.solve(w, sd0, s_commit)
-                    break
+                    w, sd, sdd, free = self.solve(w, sd0, s_commit)
                 except _StartUncontrollable as exc:
                     # Refining the window's first stages shrank its controllable set below the committed
                     # speed: re-open the previous commit and solve both together from its start. The
@@ -317,11 +300,25 @@ class _Planner:
                                    "not controllable after refinement") from None
                     prev = commits.pop()
                     w, sd0 = _Window.join(prev.w.take(slice(0, -1)), exc.w), prev.sd0
-            c = int(np.searchsorted(w.s, s_commit))
+                    continue
+                c = int(np.searchsorted(w.s, s_commit))
+                if end or free >= c:
+                    break
+                if free >= c // 2 or w.s.size > opts.max_window_stages:
+                    c = max(free, 1)
+                    break
+                # The stop at the window's end still shapes the speed before the commit point: look
+                # further ahead (the refined gridpoints are kept).
+                ahead *= 2
+                more = min(grid.size, stop + ahead)
+                w, stop = self.window(grid, stop, more, w), more
+            if not end:
+                # The next window looks ahead by twice the reach of this one's stop.
+                ahead = max(16, 2 * (w.s.size - 1 - free))
             commits.append(_Commit(w.take(slice(0, c + 1)), sd0, w.s[:c + 1], sd[:c + 1], sdd[:c]))
             if len(commits) > self.KEEP:
                 commits[-self.KEEP - 1].w = None
-            if stop == grid.size and c == w.s.size - 1:
+            if end and c == w.s.size - 1:
                 break
             sd0, carry, g = float(sd[c]), w.take(slice(c, None)), stop
         s = np.concatenate([*(k.s[:-1] for k in commits), grid[-1:]])
