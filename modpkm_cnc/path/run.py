@@ -119,17 +119,19 @@ class Run:
                 o[isb] = quintic_eval(coef, T, ub, order)
         return out
 
-    def speed_limit(self, s: np.ndarray) -> np.ndarray:
+    def speed_limit(self, s: np.ndarray, tangent: np.ndarray | None = None) -> np.ndarray:
         """Largest path speed ds/dt (parameter units per second, n,) the programmed feed allows at s.
 
         ``inf`` on rapids. Pieces with ``per_tip`` carry a tip feed (mm/s) divided by |d tip/ds|; the
-        others (inverse-time moves, rotary-only moves) a cap directly on ds/dt.
+        others (inverse-time moves, rotary-only moves) a cap directly on ds/dt. ``tangent``: the pose
+        derivative ``evaluate(s, 1)`` when the caller has it already (n, naxes).
         """
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         i = self.piece_index(s)
         cap = self.cap[i].astype(float)
         pt = self.per_tip[i]
         if pt.any():
-            tip = self.evaluate(s[pt], 1)[:, list(self.tip_cols)]
+            d1 = self.evaluate(s[pt], 1) if tangent is None else np.asarray(tangent)[pt]
+            tip = d1[:, list(self.tip_cols)]
             cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
         return cap

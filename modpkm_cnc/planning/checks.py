@@ -113,40 +113,42 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-class DerivativeCache:
-    """dq/ds, d²q/ds² of ``space`` memoised by exact path parameter (sorted keys, no Python per point).
+class PointCache:
+    """``fn(s)`` -> tuple of arrays (n, ...) memoised by exact path parameter (sorted keys, no Python per
+    point); e.g. dq/ds, d²q/ds² of a joint space, or the feed cap.
 
     The planner's check evaluates the same interior points of the unchanged stages after every
-    re-solve of a window; the kinematics of a point does not depend on the batch it is computed in.
+    re-solve of a window and on the next window's overlap; the value at a point does not depend on the
+    batch it is computed in.
     """
 
-    def __init__(self, space: JointSpace) -> None:
-        self.space = space
+    def __init__(self, fn) -> None:
+        self.fn = fn
         self.keys = np.zeros(0)
-        self.dq = self.ddq = None
+        self.values: tuple[np.ndarray, ...] | None = None
 
-    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         s = np.asarray(s, dtype=float)
         idx = self._find(s)
         miss = idx < 0
         if miss.any():
             new = np.unique(s[miss])
-            _, dq, ddq = self.space.derivatives(new)
-            if self.dq is None:
-                self.keys, self.dq, self.ddq = new, dq, ddq
+            values = tuple(np.asarray(v) for v in self.fn(new))
+            if self.values is None:
+                self.keys, self.values = new, values
             else:
                 pos = np.searchsorted(self.keys, new)
                 self.keys = np.insert(self.keys, pos, new)
-                self.dq = np.insert(self.dq, pos, dq, axis=0)
-                self.ddq = np.insert(self.ddq, pos, ddq, axis=0)
+                self.values = tuple(np.insert(old, pos, v, axis=0) for old, v in zip(self.values, values,
+                                                                                     strict=True))
             idx = self._find(s)
-        return self.dq[idx], self.ddq[idx]
+        return tuple(v[idx] for v in self.values)
 
     def drop_below(self, s0: float) -> None:
         """Forget the points before ``s0`` (a windowed planner never checks them again, bar backtracks)."""
-        if self.dq is not None:
+        if self.values is not None:
             k = int(np.searchsorted(self.keys, s0))
-            self.keys, self.dq, self.ddq = self.keys[k:], self.dq[k:], self.ddq[k:]
+            self.keys, self.values = self.keys[k:], tuple(v[k:] for v in self.values)
 
     def _find(self, s: np.ndarray) -> np.ndarray:
         if self.keys.size == 0:
@@ -220,8 +222,8 @@ def stage_ratios(
     at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
-    on rapids); it is cheap and can vary fast inside a blend, so it gets more points. ``derivs(s)``
-    -> (dq, ddq) replaces ``space.derivatives`` (e.g. a :class:`DerivativeCache`).
+    on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
+    replaces ``space.derivatives`` (e.g. a :class:`PointCache`).
     """
     joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points, derivs=derivs)
     at_ends = joint if ends is None else np.maximum(joint, _end_ratios(sd, sdd, vmax, amax, ends))

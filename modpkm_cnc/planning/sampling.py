@@ -78,8 +78,8 @@ def sample_run(
             run = space.run
             tip = np.linalg.norm(tangent[:, linear], axis=1) * sd
             check_block(report, run, plan.file, s, sd, dq, ddq, 1.0 / rate,
-                        feed_cap=feed_caps(run, s, plan.feed_override), tip_speed=tip, prev_acc=prev_acc,
-                        limits=(plan.vmax, plan.amax))
+                        feed_cap=feed_caps(run, s, plan.feed_override, tangent), tip_speed=tip,
+                        prev_acc=prev_acc, limits=(plan.vmax, plan.amax))
             prev_acc = ddq[-1]
         yield SampleBlock(k0=int(ks[0]), t=t, s=s, sd=sd, sdd=sdd, q=q, dq=dq, ddq=ddq)
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import (
-    DerivativeCache,
+    PointCache,
     check_corners,
     check_poses,
     fail,
@@ -41,13 +41,23 @@ from modpkm_cnc.planning.topp import (
 )
 
 
-def feed_caps(run, s: np.ndarray, override: float) -> np.ndarray:
-    """Programmed cap on ṡ (mm/s) at ``s`` times the feed override; inf on rapids."""
+def feed_caps(run, s: np.ndarray, override: float, tangent: np.ndarray | None = None) -> np.ndarray:
+    """Programmed cap on ṡ (mm/s) at ``s`` times the feed override; inf on rapids. ``tangent``: the pose
+    derivative at ``s`` if at hand (a :class:`~modpkm_cnc.path.Run` then skips evaluating it)."""
     try:
-        cap = np.broadcast_to(np.asarray(run.speed_limit(s), dtype=float), s.shape)
+        cap = np.broadcast_to(np.asarray(_speed_limit(run, s, tangent), dtype=float), s.shape)
     except (TypeError, ValueError):
         cap = np.array([float(run.speed_limit(float(v))) for v in s])
     return np.where(np.isfinite(cap), cap * override, np.inf)
+
+
+def _speed_limit(run, s: np.ndarray, tangent: np.ndarray | None):
+    if tangent is not None:
+        try:
+            return run.speed_limit(s, tangent)
+        except TypeError:  # a run whose speed_limit takes no tangent
+            pass
+    return run.speed_limit(s)
 
 
 def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
@@ -72,29 +82,34 @@ def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
     counts = np.empty(length.size, dtype=np.int64)
     for k in range(0, length.size, opts.pose_chunk):
         sl = slice(k, k + opts.pose_chunk)
-        _, dq, ddq = space.derivatives(mid[sl])
+        # The run's two ends come along with the first chunk (one kinematics call on a short run).
+        pts = np.concatenate([mid[sl], b[[0, -1]]]) if k == 0 else mid[sl]
+        _, dq, ddq, tangent = space.derivatives_and_tangent(pts)
+        feed = feed_caps(space.run, pts, opts.feed_override, tangent)
+        if k == 0:
+            ends = dq[-2:], feed[-2:]
+            dq, ddq, feed = dq[:-2], ddq[:-2], feed[:-2]
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
         n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
-        xcap = speed_caps(dq, vmax, feed_caps(space.run, mid[sl], opts.feed_override))
+        xcap = speed_caps(dq, vmax, feed)
         limited = blend[sl] & (np.max(np.abs(ddq) / amax, axis=1) * xcap >= 1.0)
         n = np.where(limited, np.maximum(n, opts.stages_per_limited_blend), n)
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
     grid = subdivide(b, counts)
-    return np.union1d(grid, _end_grading(space, grid, opts))
+    return np.union1d(grid, _end_grading(grid, opts, vmax, amax, *ends))
 
 
-def _end_grading(space: JointSpace, grid: np.ndarray, opts: PlanOptions) -> np.ndarray:
-    """Extra gridpoints near both ends of the run, halving towards the stop.
+def _end_grading(grid: np.ndarray, opts: PlanOptions, vmax: np.ndarray, amax: np.ndarray, dq: np.ndarray,
+                 feed: np.ndarray) -> np.ndarray:
+    """Extra gridpoints near both ends of the run, halving towards the stop (``dq``, ``feed``: dq/ds and
+    the feed cap at the two ends).
 
     A stage's s̈ is constant, so a first stage longer than the distance needed to reach the cap
     (slow feeds) would stretch the start-up over the whole stage; halve until a quarter of that distance.
     """
     ends = grid[[0, -1]]
-    _, dq, _ = space.derivatives(ends)
-    vmax = np.asarray(space.machine.vmax, dtype=float)
-    amax = np.asarray(space.machine.amax, dtype=float)
     with np.errstate(divide="ignore"):
-        speed = np.sqrt(speed_caps(dq, vmax, feed_caps(space.run, ends, opts.feed_override)))
+        speed = np.sqrt(speed_caps(dq, vmax, feed))
         accel = np.min(amax / np.abs(dq), axis=1)
     reach = speed**2 / (2 * accel) / 4
     first = np.diff(grid)[[0, -1]]
@@ -137,16 +152,18 @@ class _Window:
 
 
 def _window_arrays(space: JointSpace, s: np.ndarray, override: float, breaks: np.ndarray) -> _Window:
-    _, dq, ddq = space.derivatives(s)
-    dq_left, ddq_left = dq.copy(), ddq.copy()
-    feed = feed_caps(space.run, s, override)
+    # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too (evaluated
+    # in the same kinematics call, whose fixed cost matters on short runs).
     on_break = np.flatnonzero(np.isin(s, breaks[1:-1]))
-    if on_break.size:
-        # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too.
-        before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
-        _, dq_left[on_break], ddq_left[on_break] = space.derivatives(before)
-        feed[on_break] = np.minimum(feed[on_break], feed_caps(space.run, before, override))
-    return _Window(s, dq, ddq, dq_left, ddq_left, feed, np.ones(s.size))
+    before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
+    _, dq_all, ddq_all, tangent = space.derivatives_and_tangent(np.concatenate([s, before]))
+    feed_all = feed_caps(space.run, np.concatenate([s, before]), override, tangent)
+    n = s.size
+    dq, ddq, feed = dq_all[:n], ddq_all[:n], feed_all[:n].copy()
+    dq_left, ddq_left = dq.copy(), ddq.copy()
+    dq_left[on_break], ddq_left[on_break] = dq_all[n:], ddq_all[n:]
+    feed[on_break] = np.minimum(feed[on_break], feed_all[n:])
+    return _Window(s, dq, ddq, dq_left, ddq_left, feed, np.ones(n))
 
 
 def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float,
@@ -213,7 +230,8 @@ class _Planner:
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
-        self.derivs = DerivativeCache(space)
+        self.derivs = PointCache(lambda s: space.derivatives(s)[1:])
+        self.feeds = PointCache(lambda s: (self.feed_cap(s),))
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -231,6 +249,7 @@ class _Planner:
         # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
         derivs = self.derivs
         derivs.drop_below(w.s[0])
+        self.feeds.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             feed = w.feed * (1 - opts.feed_margin) * w.tight
@@ -252,7 +271,7 @@ class _Planner:
             # window), but its offenders are split along with the committed ones. Found only by the next
             # window, they would cost it a re-solve and often a backtrack into this commit.
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       self.feed_cap, opts.check_points_per_stage,
+                                       lambda s: self.feeds(s)[0], opts.check_points_per_stage,
                                        ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs)
             ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
             ratios = ratios_all[:c]
