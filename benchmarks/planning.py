@@ -231,8 +231,19 @@ def memory_child(path: str, machine: str, times: int) -> None:
         start = time.process_time()
         s = post(path, machine, Path(tmp) / "out.mcap", text=text, options=PostOptions(origin=origin))
         seconds = time.process_time() - start
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"rss_kb": rss, "lines": s.lines, "samples": s.samples, "seconds": seconds}))
+    print(json.dumps({"rss_kb": peak_rss_kb(), "lines": s.lines, "samples": s.samples, "seconds": seconds}))
+
+
+def peak_rss_kb() -> int:
+    """Peak resident set of this process (kB). Linux keeps ru_maxrss across fork and exec, so a child of
+    a big parent would report the parent's; VmHWM belongs to the process's own address space."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def memory(path: Path, machine: str, times: int) -> dict:

@@ -1,4 +1,4 @@
-"""Planning-core benchmark: µs per toppra gridpoint, samples/s, G-code lines/s of plan + sample.
+"""Planning-core benchmark: µs per solved gridpoint, samples/s, G-code lines/s of plan + sample.
 
 A CAM-like program (short G1 chords along a smooth curve, G64 blending) on a catalog machine, built
 with the real tool path stage, planned with :func:`plan_run` and sampled at 1 kHz with the post-checks.
@@ -81,7 +81,7 @@ def main() -> int:
     print(f"cycle time {cycle:.3f} s, {gridpoints} gridpoints ({gridpoints / args.lines:.2f} per line), "
           f"{solved} solved with windows/refinements ({solved / gridpoints:.2f}x)")
     print(f"plan   {t_plan:.3f} s = {t_plan / solved * 1e6:.1f} µs per solved gridpoint "
-          f"(checks, kinematics and windows included); toppra alone {t_topp / solved * 1e6:.1f} µs")
+          f"(checks, kinematics and windows included); TOPP-RA solver alone {t_topp / solved * 1e6:.1f} µs")
     print(f"sample {t_sample:.3f} s for {samples} samples = {samples / t_sample:,.0f} samples/s "
           f"(post-checked)")
     print(f"plan + sample: {args.lines / total:,.0f} lines/s; peaks: velocity {report.vel_ratio:.4f}, "
