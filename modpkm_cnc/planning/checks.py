@@ -162,27 +162,17 @@ def _fractions(points: int, clustered: bool) -> np.ndarray:
     return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
 
 
-def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int, clustered: bool = False):
-    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each).
+def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
+    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each), for
+    stages given by their start ``s0``, length ``ds``, start speed and s̈.
 
     ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
     that ends on an active limit peaks.
     """
-    return _interior_of(s[:-1], np.diff(s), sd[:-1], sdd, points, clustered)
-
-
-def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
-    """:func:`_interior` for stages given by their start ``s0``, length ``ds``, start speed and s̈."""
     f = _fractions(points, clustered)
     sp = (s0[:, None] + ds[:, None] * f).ravel()
     x = np.maximum((sd0[:, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
     return sp, x
-
-
-def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int, clustered: bool = False,
-                  derivs=None) -> np.ndarray:
-    return _stage_joint_ratios(space, s[:-1], np.diff(s), sd[:-1], sdd, vmax, amax, points, clustered,
-                               derivs)
 
 
 def _stage_joint_ratios(space, s0, ds, sd0, sdd, vmax, amax, points: int, clustered: bool = False,
@@ -214,7 +204,7 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
-    near_points: int = 9, ends: tuple | None = None, derivs=None,
+    near_points: int = 9, ends: tuple | None = None, derivs=None, todo: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
@@ -223,18 +213,23 @@ def stage_ratios(
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
     on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
-    replaces ``space.derivatives`` (e.g. a :class:`PointCache`).
+    replaces ``space.derivatives`` (e.g. a :class:`PointCache`). ``todo`` (N,) bool: only these stages
+    are checked, the others get 0.
     """
-    joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points, derivs=derivs)
-    at_ends = joint if ends is None else np.maximum(joint, _end_ratios(sd, sdd, vmax, amax, ends))
+    n = s.size - 1
+    idx = np.arange(n) if todo is None else np.flatnonzero(todo)
+    s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
+    j = _stage_joint_ratios(space, s0, ds, sd0, u, vmax, amax, points, derivs=derivs)
+    at_ends = j if ends is None else np.maximum(j, _end_ratios(sd, sdd, vmax, amax, ends)[idx])
     close = np.flatnonzero(at_ends > near)
     if close.size:
-        dense = _stage_joint_ratios(space, s[close], s[close + 1] - s[close], sd[close], sdd[close],
-                                    vmax, amax, near_points, clustered=True, derivs=derivs)
-        joint[close] = np.maximum(joint[close], dense)
-    n = s.size - 1
-    sp, x = _interior(s, sd, sdd, feed_points)
-    feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, feed_points).max(axis=1)
+        dense = _stage_joint_ratios(space, s0[close], ds[close], sd0[close], u[close], vmax, amax,
+                                    near_points, clustered=True, derivs=derivs)
+        j[close] = np.maximum(j[close], dense)
+    sp, x = _interior_of(s0, ds, sd0, u, feed_points)
+    joint, feed = np.zeros(n), np.zeros(n)
+    joint[idx] = j
+    feed[idx] = (np.sqrt(x) / feed_cap(sp)).reshape(idx.size, feed_points).max(axis=1)
     return joint, feed
 
 

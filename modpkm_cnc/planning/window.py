@@ -213,6 +213,29 @@ class _Commit:
     sdd: np.ndarray
 
 
+class _CheckMemo:
+    """The ratios of the last dense check per stage. A stage's check depends only on its two gridpoints,
+    start speed and s̈, and a re-solve after refining a window (or the next window on the overlap) leaves
+    most stages exactly as they were: only the changed ones are checked again."""
+
+    def __init__(self) -> None:
+        self.last: tuple[np.ndarray, ...] | None = None
+
+    def lookup(self, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(todo (N,) bool, joint ratios, feed ratios) for the stages of ``s``, ``sd``, ``sdd``."""
+        n = s.size - 1
+        if self.last is None or self.last[0].size == 0:
+            return np.ones(n, dtype=bool), np.zeros(n), np.zeros(n)
+        s0, s1, v0, u, joint, feed = self.last
+        i = np.minimum(np.searchsorted(s0, s[:-1]), s0.size - 1)
+        same = (s0[i] == s[:-1]) & (s1[i] == s[1:]) & (v0[i] == sd[:-1]) & (u[i] == sdd)
+        return ~same, joint[i], feed[i]
+
+    def store(self, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, joint: np.ndarray,
+              feed: np.ndarray) -> None:
+        self.last = (s[:-1], s[1:], sd[:-1], sdd, joint, feed)
+
+
 class _Planner:
     """State of one windowed plan (see the module docstring)."""
 
@@ -232,6 +255,7 @@ class _Planner:
         self.breaks = piece_breaks(space.run)
         self.derivs = PointCache(lambda s: space.derivatives(s)[1:])
         self.feeds = PointCache(lambda s: (self.feed_cap(s),))
+        self.checked = _CheckMemo()
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
@@ -270,9 +294,12 @@ class _Planner:
             # The look-ahead is checked too: it is not committed (its speeds are re-solved by the next
             # window), but its offenders are split along with the committed ones. Found only by the next
             # window, they would cost it a re-solve and often a backtrack into this commit.
+            todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
                                        lambda s: self.feeds(s)[0], opts.check_points_per_stage,
-                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs)
+                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs, todo=todo)
+            joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
+            self.checked.store(w.s, sd, sdd, joint, feed)
             ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
             ratios = ratios_all[:c]
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
