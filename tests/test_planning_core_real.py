@@ -21,7 +21,7 @@ path = pytest.importorskip("modpkm_cnc.path")
 from modpkm_cnc.planning.joint_path import JointSpace  # noqa: E402
 from modpkm_cnc.planning.sampling import new_report, sample_run, verify_run  # noqa: E402
 from modpkm_cnc.planning.topp import PlanOptions  # noqa: E402
-from modpkm_cnc.planning.window import feed_caps, plan_run  # noqa: E402
+from modpkm_cnc.planning.window import feed_caps, plan_run, run_gridpoints  # noqa: E402
 
 
 def runs_of(machine, program, **options):
@@ -236,3 +236,28 @@ def test_corpus_programs_plan_and_sample_within_limits(name):
     assert runs > 0 and report.samples >= int(t0 * 1000) - runs
     assert report.vel_ratio <= 0.98 * (1 + 1e-6) and report.acc_ratio <= 0.98 * (1 + 1e-6)
     assert report.max_feed_ratio <= 1 + 1e-6
+
+
+def test_blends_where_acceleration_binds_get_enough_stages(biglide5):
+    # A CAM-like 5-axis path of short blended chords. Fast, the blends' curvature limits the speed: one
+    # stage per blend costs 2.5 % against a 4x finer grid (the affine ṡ² of a stage cannot follow the
+    # dip of the optimum across a blend); the blend stages bring it under 1 %. Slow, the feed binds and
+    # the grid is left as it was.
+    m = biglide5
+    t = np.linspace(0, 2 * np.pi, 300)
+    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
+                           8 * np.cos(t) - 8])
+    origin = np.zeros(5)
+    for feed, limited in ((30_000.0, True), (600.0, False)):
+        (run,) = runs_of(m, moves_from(m, pts, feed=feed, p_tol=0.05))
+        space = JointSpace(run, m, origin)
+        one = PlanOptions(stages_per_limited_blend=1)
+        assert (run_gridpoints(space, PlanOptions()).size > run_gridpoints(space, one).size) == limited
+        if limited:
+            base = PlanOptions()
+            fine = PlanOptions(ds_max=base.ds_max / 4, dtheta=base.dtheta / 4,
+                               stages_per_limited_blend=4 * base.stages_per_limited_blend)
+            t_fine = plan_run(run, m, origin, fine).duration
+            t_one = plan_run(run, m, origin, one).duration
+            t_ours = plan_run(run, m, origin, base).duration
+            assert t_one / t_fine - 1 > 0.01 > t_ours / t_fine - 1 >= -1e-6
