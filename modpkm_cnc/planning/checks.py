@@ -213,15 +213,21 @@ def stage_ratios(
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
     on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
-    replaces ``space.derivatives`` (e.g. a :class:`PointCache`). ``todo`` (N,) bool: only these stages
-    are checked, the others get 0.
+    replaces ``space.derivatives`` (a :class:`PointCache`: it is warmed in one call). ``todo`` (N,)
+    bool: only these stages are checked, the others get 0.
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
     s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
+    at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
+    if derivs is not None and ends is not None:
+        # Warm a cache with the dense points of the stages already close at their gridpoints too: one
+        # kinematics call instead of two (a call costs as much as a few hundred points).
+        pre = np.flatnonzero(at_ends > near)
+        derivs(np.concatenate([_interior_of(s0, ds, sd0, u, points)[0],
+                               _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)[0]]))
     j = _stage_joint_ratios(space, s0, ds, sd0, u, vmax, amax, points, derivs=derivs)
-    at_ends = j if ends is None else np.maximum(j, _end_ratios(sd, sdd, vmax, amax, ends)[idx])
-    close = np.flatnonzero(at_ends > near)
+    close = np.flatnonzero(np.maximum(j, at_ends) > near)
     if close.size:
         dense = _stage_joint_ratios(space, s0[close], ds[close], sd0[close], u[close], vmax, amax,
                                     near_points, clustered=True, derivs=derivs)
