@@ -1,9 +1,12 @@
 """Plan a whole run: gridpoints, dense pre-checks, then TOPP-RA in windows with look-ahead.
 
 Each window is solved with a guaranteed stop at its end; only its first part is committed and the next
-window starts from the committed speed. The next window reuses the previous window's (possibly refined)
-gridpoints and limits on the overlap, so the committed state is controllable there by construction.
-The solver's memory and time are per window, so a long run costs linear time and bounded solver memory.
+window starts from the committed speed. A point is committed only where the speed does not depend on
+that stop (the solver's ``free`` index: a second backward pass from an open end meets the first), so
+the windowed plan is the single solve's whatever follows; the look-ahead adapts to twice the reach of
+the last window's stop. The next window reuses the previous window's (possibly refined) gridpoints and
+limits on the overlap, so the committed state is controllable there by construction. The solver's
+memory and time are per window, so a long run costs linear time and bounded solver memory.
 
 Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); TOPP-RA is
 given that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
