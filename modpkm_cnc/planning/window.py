@@ -216,6 +216,10 @@ class _Commit:
     sdd: np.ndarray
 
 
+FEED_POINTS = 7  # interior points per stage where the feed cap is checked (it varies fast in blends)
+FEED_SAG = 1e-3  # the largest sag of cap² inside a stage (relative) taken off its ends' cap (stage_feed)
+
+
 class _CheckMemo:
     """The ratios of the last dense check per stage. A stage's check depends only on its two gridpoints,
     start speed and s̈, and a re-solve after refining a window (or the next window on the overlap) leaves
@@ -263,6 +267,23 @@ class _Planner:
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
 
+    def stage_feed(self, w: _Window) -> np.ndarray:
+        """Feed cap at each gridpoint, lowered so that ṡ² (affine on a stage) stays under the cap inside
+        its stages too: ṡ² at both ends of a stage down by the sag of cap² below its chord, at the points
+        of the dense check. On blends |d tip/ds| is not quite 1 and the cap varies a little; a refinement
+        and re-solve would cost more than that little time. Sags over ``FEED_SAG`` of cap² are left to
+        the refinement, which loses less time there."""
+        f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
+        inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
+        c2 = self.feeds(inside)[0].reshape(-1, FEED_POINTS) ** 2
+        x = w.feed**2
+        with np.errstate(invalid="ignore"):
+            chord = x[:-1, None] * (1 - f) + x[1:, None] * f
+            sag = np.nan_to_num(np.max(chord - c2, axis=1), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0)
+        sag = np.where(sag <= FEED_SAG * np.minimum(x[:-1], x[1:]), sag, 0.0)
+        drop = np.maximum(np.append(sag, 0.0), np.insert(sag, 0, 0.0))
+        return np.sqrt(np.maximum(x - drop, 0.0))
+
     def window(self, grid: np.ndarray, g: int, stop: int, carry: _Window | None) -> _Window:
         """``carry`` (kept gridpoints, refined) followed by grid[g:stop]."""
         return _Window.join(carry, _window_arrays(self.space, grid[g:stop], self.opts.feed_override,
@@ -279,7 +300,7 @@ class _Planner:
         self.feeds.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
-            feed = w.feed * (1 - opts.feed_margin) * w.tight
+            feed = self.stage_feed(w) * (1 - opts.feed_margin) * w.tight
             xcap = np.minimum(speed_caps(w.dq, self.vplan * tight, feed),
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
@@ -299,7 +320,7 @@ class _Planner:
             # window, they would cost it a re-solve and often a backtrack into this commit.
             todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       lambda s: self.feeds(s)[0], opts.check_points_per_stage,
+                                       lambda s: self.feeds(s)[0], opts.check_points_per_stage, FEED_POINTS,
                                        ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs, todo=todo)
             joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
             self.checked.store(w.s, sd, sdd, joint, feed)
