@@ -261,3 +261,21 @@ def test_blends_where_acceleration_binds_get_enough_stages(biglide5):
             t_one = plan_run(run, m, origin, one).duration
             t_ours = plan_run(run, m, origin, base).duration
             assert t_one / t_fine - 1 > 0.01 > t_ours / t_fine - 1 >= -1e-6
+
+
+def test_feed_cap_sag_in_blends_is_planned_for_not_refined(monkeypatch):
+    # On a blend |d tip/ds| is not quite 1, so the feed cap sags a little between gridpoints. Taking the
+    # sag off the gridpoints' cap keeps the samples under the feed without splitting stages and solving
+    # again, for a negligible cost in time.
+    from modpkm_cnc.planning import window
+
+    m = kinematics.load_machine("biglide3")
+    t = np.linspace(0, 2 * np.pi, 200)
+    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t)])
+    (run,) = runs_of(m, moves_from(m, pts, feed=600.0, p_tol=0.05))
+    ours = plan_run(run, m, np.zeros(3))
+    monkeypatch.setattr(window, "FEED_SAG", 0.0)
+    refined = plan_run(run, m, np.zeros(3))
+    assert ours.solves < refined.solves and ours.gridpoints < 0.8 * refined.gridpoints
+    assert 0 <= ours.duration / refined.duration - 1 < 1e-4
+    assert verify_run(ours).max_feed_ratio <= 1.0
