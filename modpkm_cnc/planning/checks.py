@@ -113,40 +113,42 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-class DerivativeCache:
-    """dq/ds, d²q/ds² of ``space`` memoised by exact path parameter (sorted keys, no Python per point).
+class PointCache:
+    """``fn(s)`` -> tuple of arrays (n, ...) memoised by exact path parameter (sorted keys, no Python per
+    point); e.g. dq/ds, d²q/ds² of a joint space, or the feed cap.
 
     The planner's check evaluates the same interior points of the unchanged stages after every
-    re-solve of a window; the kinematics of a point does not depend on the batch it is computed in.
+    re-solve of a window and on the next window's overlap; the value at a point does not depend on the
+    batch it is computed in.
     """
 
-    def __init__(self, space: JointSpace) -> None:
-        self.space = space
+    def __init__(self, fn) -> None:
+        self.fn = fn
         self.keys = np.zeros(0)
-        self.dq = self.ddq = None
+        self.values: tuple[np.ndarray, ...] | None = None
 
-    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         s = np.asarray(s, dtype=float)
         idx = self._find(s)
         miss = idx < 0
         if miss.any():
             new = np.unique(s[miss])
-            _, dq, ddq = self.space.derivatives(new)
-            if self.dq is None:
-                self.keys, self.dq, self.ddq = new, dq, ddq
+            values = tuple(np.asarray(v) for v in self.fn(new))
+            if self.values is None:
+                self.keys, self.values = new, values
             else:
                 pos = np.searchsorted(self.keys, new)
                 self.keys = np.insert(self.keys, pos, new)
-                self.dq = np.insert(self.dq, pos, dq, axis=0)
-                self.ddq = np.insert(self.ddq, pos, ddq, axis=0)
+                self.values = tuple(np.insert(old, pos, v, axis=0) for old, v in zip(self.values, values,
+                                                                                     strict=True))
             idx = self._find(s)
-        return self.dq[idx], self.ddq[idx]
+        return tuple(v[idx] for v in self.values)
 
     def drop_below(self, s0: float) -> None:
         """Forget the points before ``s0`` (a windowed planner never checks them again, bar backtracks)."""
-        if self.dq is not None:
+        if self.values is not None:
             k = int(np.searchsorted(self.keys, s0))
-            self.keys, self.dq, self.ddq = self.keys[k:], self.dq[k:], self.ddq[k:]
+            self.keys, self.values = self.keys[k:], tuple(v[k:] for v in self.values)
 
     def _find(self, s: np.ndarray) -> np.ndarray:
         if self.keys.size == 0:
@@ -160,27 +162,17 @@ def _fractions(points: int, clustered: bool) -> np.ndarray:
     return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
 
 
-def _interior(s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, points: int, clustered: bool = False):
-    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each).
+def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
+    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each), for
+    stages given by their start ``s0``, length ``ds``, start speed and s̈.
 
     ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
     that ends on an active limit peaks.
     """
-    return _interior_of(s[:-1], np.diff(s), sd[:-1], sdd, points, clustered)
-
-
-def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
-    """:func:`_interior` for stages given by their start ``s0``, length ``ds``, start speed and s̈."""
     f = _fractions(points, clustered)
     sp = (s0[:, None] + ds[:, None] * f).ravel()
     x = np.maximum((sd0[:, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
     return sp, x
-
-
-def _joint_ratios(space, s, sd, sdd, vmax, amax, points: int, clustered: bool = False,
-                  derivs=None) -> np.ndarray:
-    return _stage_joint_ratios(space, s[:-1], np.diff(s), sd[:-1], sdd, vmax, amax, points, clustered,
-                               derivs)
 
 
 def _stage_joint_ratios(space, s0, ds, sd0, sdd, vmax, amax, points: int, clustered: bool = False,
@@ -212,7 +204,7 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
-    near_points: int = 9, ends: tuple | None = None, derivs=None,
+    near_points: int = 9, ends: tuple | None = None, derivs=None, todo: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
@@ -220,19 +212,30 @@ def stage_ratios(
     at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
-    on rapids); it is cheap and can vary fast inside a blend, so it gets more points. ``derivs(s)``
-    -> (dq, ddq) replaces ``space.derivatives`` (e.g. a :class:`DerivativeCache`).
+    on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
+    replaces ``space.derivatives`` (a :class:`PointCache`: it is warmed in one call). ``todo`` (N,)
+    bool: only these stages are checked, the others get 0.
     """
-    joint = _joint_ratios(space, s, sd, sdd, vmax, amax, points, derivs=derivs)
-    at_ends = joint if ends is None else np.maximum(joint, _end_ratios(sd, sdd, vmax, amax, ends))
-    close = np.flatnonzero(at_ends > near)
-    if close.size:
-        dense = _stage_joint_ratios(space, s[close], s[close + 1] - s[close], sd[close], sdd[close],
-                                    vmax, amax, near_points, clustered=True, derivs=derivs)
-        joint[close] = np.maximum(joint[close], dense)
     n = s.size - 1
-    sp, x = _interior(s, sd, sdd, feed_points)
-    feed = (np.sqrt(x) / feed_cap(sp)).reshape(n, feed_points).max(axis=1)
+    idx = np.arange(n) if todo is None else np.flatnonzero(todo)
+    s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
+    at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
+    if derivs is not None and ends is not None:
+        # Warm a cache with the dense points of the stages already close at their gridpoints too: one
+        # kinematics call instead of two (a call costs as much as a few hundred points).
+        pre = np.flatnonzero(at_ends > near)
+        derivs(np.concatenate([_interior_of(s0, ds, sd0, u, points)[0],
+                               _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)[0]]))
+    j = _stage_joint_ratios(space, s0, ds, sd0, u, vmax, amax, points, derivs=derivs)
+    close = np.flatnonzero(np.maximum(j, at_ends) > near)
+    if close.size:
+        dense = _stage_joint_ratios(space, s0[close], ds[close], sd0[close], u[close], vmax, amax,
+                                    near_points, clustered=True, derivs=derivs)
+        j[close] = np.maximum(j[close], dense)
+    sp, x = _interior_of(s0, ds, sd0, u, feed_points)
+    joint, feed = np.zeros(n), np.zeros(n)
+    joint[idx] = j
+    feed[idx] = (np.sqrt(x) / feed_cap(sp)).reshape(idx.size, feed_points).max(axis=1)
     return joint, feed
 
 

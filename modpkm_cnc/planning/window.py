@@ -1,12 +1,15 @@
 """Plan a whole run: gridpoints, dense pre-checks, then TOPP-RA in windows with look-ahead.
 
 Each window is solved with a guaranteed stop at its end; only its first part is committed and the next
-window starts from the committed speed. The next window reuses the previous window's (possibly refined)
-gridpoints and limits on the overlap, so the committed state is controllable there by construction.
-toppra's memory and time are per window, so a long run costs linear time and bounded solver memory.
+window starts from the committed speed. A point is committed only where the speed does not depend on
+that stop (the solver's ``free`` index: a second backward pass from an open end meets the first), so
+the windowed plan is the single solve's whatever follows; the look-ahead adapts to twice the reach of
+the last window's stop. The next window reuses the previous window's (possibly refined) gridpoints and
+limits on the overlap, so the committed state is controllable there by construction. The solver's
+memory and time are per window, so a long run costs linear time and bounded solver memory.
 
-Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); toppra is given
-that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
+Limits: every sample must stay within machine x (1 - margin) (``checked_limits``); TOPP-RA is
+given that x (1 - grid_slack) because it holds limits only at gridpoints. After each solve the committed
 stages are checked between gridpoints (exact constant-acceleration model); offending stages are halved,
 then their limits tightened locally, and the window is solved again. If that makes the committed start
 speed uncontrollable, the previous commit is re-opened and solved together with the window.
@@ -22,7 +25,7 @@ import numpy as np
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import (
-    DerivativeCache,
+    PointCache,
     check_corners,
     check_poses,
     fail,
@@ -41,50 +44,75 @@ from modpkm_cnc.planning.topp import (
 )
 
 
-def feed_caps(run, s: np.ndarray, override: float) -> np.ndarray:
-    """Programmed cap on ṡ (mm/s) at ``s`` times the feed override; inf on rapids."""
+def feed_caps(run, s: np.ndarray, override: float, tangent: np.ndarray | None = None) -> np.ndarray:
+    """Programmed cap on ṡ (mm/s) at ``s`` times the feed override; inf on rapids. ``tangent``: the pose
+    derivative at ``s`` if at hand (a :class:`~modpkm_cnc.path.Run` then skips evaluating it)."""
     try:
-        cap = np.broadcast_to(np.asarray(run.speed_limit(s), dtype=float), s.shape)
+        cap = np.broadcast_to(np.asarray(_speed_limit(run, s, tangent), dtype=float), s.shape)
     except (TypeError, ValueError):
         cap = np.array([float(run.speed_limit(float(v))) for v in s])
     return np.where(np.isfinite(cap), cap * override, np.inf)
 
 
-def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
-    """Gridpoints (mm): every piece break, stages <= ``ds_max`` and <= ``dtheta`` of joint-space turning.
+def _speed_limit(run, s: np.ndarray, tangent: np.ndarray | None):
+    if tangent is not None:
+        try:
+            return run.speed_limit(s, tangent)
+        except TypeError:  # a run whose speed_limit takes no tangent
+            pass
+    return run.speed_limit(s)
 
-    The turning of a piece is estimated at its midpoint as |q''|/|q'| x length (1/mm x mm).
+
+def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
+    """Gridpoints (mm): every piece break, stages <= ``ds_max`` and <= ``dtheta`` of joint-space turning,
+    and ``stages_per_limited_blend`` on blends where the actuator accelerations limit the speed.
+
+    The turning of a piece is estimated at its midpoint as |q''|/|q'| x length (1/mm x mm). A blend's
+    curvature rises from zero to its peak and back, so where it limits the speed (|q''| x the speed cap²
+    reaches amax at the midpoint) the optimal ṡ² dips across it; with a few stages the affine ṡ² of each
+    stage cannot follow the dip and costs time (1.7 % on simultaneous5 with one stage per blend).
     """
     b = piece_breaks(space.run)
     length = np.diff(b)
+    mid = 0.5 * (b[:-1] + b[1:])
     ds_max = min(opts.ds_max, b[-1] / opts.min_stages_per_run)
+    kinds, index = getattr(space.run, "kinds", None), getattr(space.run, "piece_index", None)
+    blend = np.zeros(length.size, dtype=bool)
+    if kinds is not None and index is not None:
+        blend = np.array([k == "blend" for k in kinds])[index(mid)]
+    vmax = np.asarray(space.machine.vmax, dtype=float)
+    amax = np.asarray(space.machine.amax, dtype=float)
     counts = np.empty(length.size, dtype=np.int64)
     for k in range(0, length.size, opts.pose_chunk):
         sl = slice(k, k + opts.pose_chunk)
-        _, dq, ddq = space.derivatives(0.5 * (b[:-1][sl] + b[1:][sl]))
+        # The run's two ends come along with the first chunk (one kinematics call on a short run).
+        pts = np.concatenate([mid[sl], b[[0, -1]]]) if k == 0 else mid[sl]
+        _, dq, ddq, tangent = space.derivatives_and_tangent(pts)
+        feed = feed_caps(space.run, pts, opts.feed_override, tangent)
+        if k == 0:
+            ends = dq[-2:], feed[-2:]
+            dq, ddq, feed = dq[:-2], ddq[:-2], feed[:-2]
         bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
         n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
+        xcap = speed_caps(dq, vmax, feed)
+        limited = blend[sl] & (np.max(np.abs(ddq) / amax, axis=1) * xcap >= 1.0)
+        n = np.where(limited, np.maximum(n, opts.stages_per_limited_blend), n)
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
-    kinds, index = getattr(space.run, "kinds", None), getattr(space.run, "piece_index", None)
-    if kinds is not None and index is not None:
-        blend = np.array([k == "blend" for k in kinds])[index(0.5 * (b[:-1] + b[1:]))]
-        counts[blend] = np.maximum(counts[blend], opts.min_stages_per_blend)
     grid = subdivide(b, counts)
-    return np.union1d(grid, _end_grading(space, grid, opts))
+    return np.union1d(grid, _end_grading(grid, opts, vmax, amax, *ends))
 
 
-def _end_grading(space: JointSpace, grid: np.ndarray, opts: PlanOptions) -> np.ndarray:
-    """Extra gridpoints near both ends of the run, halving towards the stop.
+def _end_grading(grid: np.ndarray, opts: PlanOptions, vmax: np.ndarray, amax: np.ndarray, dq: np.ndarray,
+                 feed: np.ndarray) -> np.ndarray:
+    """Extra gridpoints near both ends of the run, halving towards the stop (``dq``, ``feed``: dq/ds and
+    the feed cap at the two ends).
 
     A stage's s̈ is constant, so a first stage longer than the distance needed to reach the cap
     (slow feeds) would stretch the start-up over the whole stage; halve until a quarter of that distance.
     """
     ends = grid[[0, -1]]
-    _, dq, _ = space.derivatives(ends)
-    vmax = np.asarray(space.machine.vmax, dtype=float)
-    amax = np.asarray(space.machine.amax, dtype=float)
     with np.errstate(divide="ignore"):
-        speed = np.sqrt(speed_caps(dq, vmax, feed_caps(space.run, ends, opts.feed_override)))
+        speed = np.sqrt(speed_caps(dq, vmax, feed))
         accel = np.min(amax / np.abs(dq), axis=1)
     reach = speed**2 / (2 * accel) / 4
     first = np.diff(grid)[[0, -1]]
@@ -127,16 +155,18 @@ class _Window:
 
 
 def _window_arrays(space: JointSpace, s: np.ndarray, override: float, breaks: np.ndarray) -> _Window:
-    _, dq, ddq = space.derivatives(s)
-    dq_left, ddq_left = dq.copy(), ddq.copy()
-    feed = feed_caps(space.run, s, override)
+    # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too (evaluated
+    # in the same kinematics call, whose fixed cost matters on short runs).
     on_break = np.flatnonzero(np.isin(s, breaks[1:-1]))
-    if on_break.size:
-        # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too.
-        before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
-        _, dq_left[on_break], ddq_left[on_break] = space.derivatives(before)
-        feed[on_break] = np.minimum(feed[on_break], feed_caps(space.run, before, override))
-    return _Window(s, dq, ddq, dq_left, ddq_left, feed, np.ones(s.size))
+    before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
+    _, dq_all, ddq_all, tangent = space.derivatives_and_tangent(np.concatenate([s, before]))
+    feed_all = feed_caps(space.run, np.concatenate([s, before]), override, tangent)
+    n = s.size
+    dq, ddq, feed = dq_all[:n], ddq_all[:n], feed_all[:n].copy()
+    dq_left, ddq_left = dq.copy(), ddq.copy()
+    dq_left[on_break], ddq_left[on_break] = dq_all[n:], ddq_all[n:]
+    feed[on_break] = np.minimum(feed[on_break], feed_all[n:])
+    return _Window(s, dq, ddq, dq_left, ddq_left, feed, np.ones(n))
 
 
 def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float,
@@ -150,16 +180,6 @@ def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, overrid
     merged = _Window.join(w, mids)
     order = np.argsort(merged.s, kind="stable")
     return merged.take(order)
-
-
-def _braking_reach(w: _Window, vmax: np.ndarray, amax: np.ndarray, factor: float) -> np.ndarray:
-    """For each gridpoint, s plus ``factor`` x the distance (mm) to stop from its top speed at its local
-    path deceleration, accumulated (cummax): a point can be committed once the window extends past it."""
-    xcap = speed_caps(w.dq, vmax, w.feed)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        decel = np.min(amax / np.abs(w.dq), axis=1)
-        distance = np.where(np.isfinite(xcap) & (decel > 0), xcap / (2 * decel), 0.0)
-    return np.maximum.accumulate(w.s + factor * distance)
 
 
 def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = None, file: str = "") -> RunPlan:
@@ -196,6 +216,33 @@ class _Commit:
     sdd: np.ndarray
 
 
+FEED_POINTS = 7  # interior points per stage where the feed cap is checked (it varies fast in blends)
+FEED_SAG = 1e-3  # the largest sag of cap² inside a stage (relative) taken off its ends' cap (stage_feed)
+
+
+class _CheckMemo:
+    """The ratios of the last dense check per stage. A stage's check depends only on its two gridpoints,
+    start speed and s̈, and a re-solve after refining a window (or the next window on the overlap) leaves
+    most stages exactly as they were: only the changed ones are checked again."""
+
+    def __init__(self) -> None:
+        self.last: tuple[np.ndarray, ...] | None = None
+
+    def lookup(self, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(todo (N,) bool, joint ratios, feed ratios) for the stages of ``s``, ``sd``, ``sdd``."""
+        n = s.size - 1
+        if self.last is None or self.last[0].size == 0:
+            return np.ones(n, dtype=bool), np.zeros(n), np.zeros(n)
+        s0, s1, v0, u, joint, feed = self.last
+        i = np.minimum(np.searchsorted(s0, s[:-1]), s0.size - 1)
+        same = (s0[i] == s[:-1]) & (s1[i] == s[1:]) & (v0[i] == sd[:-1]) & (u[i] == sdd)
+        return ~same, joint[i], feed[i]
+
+    def store(self, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, joint: np.ndarray,
+              feed: np.ndarray) -> None:
+        self.last = (s[:-1], s[1:], sd[:-1], sdd, joint, feed)
+
+
 class _Planner:
     """State of one windowed plan (see the module docstring)."""
 
@@ -213,56 +260,57 @@ class _Planner:
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
-        self.derivs = DerivativeCache(space)
+        self.derivs = PointCache(lambda s: space.derivatives(s)[1:])
+        self.feeds = PointCache(lambda s: (self.feed_cap(s),))
+        self.checked = _CheckMemo()
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
 
-    def next_window(self, grid: np.ndarray, g: int, carry: _Window | None) -> tuple[_Window, int, int]:
-        """The window from ``carry`` and grid[g:stop], its ``stop`` and commit index c.
+    def stage_feed(self, w: _Window) -> np.ndarray:
+        """Feed cap at each gridpoint, lowered so that ṡ² (affine on a stage) stays under the cap inside
+        its stages too: ṡ² at both ends of a stage down by the sag of cap² below its chord, at the points
+        of the dense check. On blends |d tip/ds| is not quite 1 and the cap varies a little; a refinement
+        and re-solve would cost more than that little time. Sags over ``FEED_SAG`` of cap² are left to
+        the refinement, which loses less time there."""
+        f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
+        inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
+        c2 = self.feeds(inside)[0].reshape(-1, FEED_POINTS) ** 2
+        x = w.feed**2
+        with np.errstate(invalid="ignore"):
+            chord = x[:-1, None] * (1 - f) + x[1:, None] * f
+            sag = np.nan_to_num(np.max(chord - c2, axis=1), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0)
+        sag = np.where(sag <= FEED_SAG * np.minimum(x[:-1], x[1:]), sag, 0.0)
+        drop = np.maximum(np.append(sag, 0.0), np.insert(sag, 0, 0.0))
+        return np.sqrt(np.maximum(x - drop, 0.0))
 
-        Grows the window until the look-ahead past the commit point covers the braking distance.
-        """
-        opts = self.opts
-        held = 0 if carry is None else carry.s.size
-        extra = max(opts.window_stages + max(opts.window_stages // 8, 16) - held, 16)
-        while True:
-            stop = min(grid.size, g + extra)
-            w = _Window.join(carry, _window_arrays(self.space, grid[g:stop], opts.feed_override,
-                                                   self.breaks))
-            if stop == grid.size:
-                return w, stop, w.s.size - 1
-            reach = _braking_reach(w, self.vplan, self.aplan, opts.lookahead_factor)
-            c = int(np.searchsorted(reach, w.s[-1], side="right")) - 1
-            if c >= min(opts.window_stages, w.s.size // 2) or w.s.size > opts.max_window_stages:
-                return w, stop, max(min(c, opts.window_stages), 1)
-            extra *= 2
+    def window(self, grid: np.ndarray, g: int, stop: int, carry: _Window | None) -> _Window:
+        """``carry`` (kept gridpoints, refined) followed by grid[g:stop]."""
+        return _Window.join(carry, _window_arrays(self.space, grid[g:stop], self.opts.feed_override,
+                                                  self.breaks))
 
-    def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray]:
-        """Solve ``w`` from ``sd0`` to rest; refine until the committed stages pass the dense check."""
+    def solve(self, w: _Window, sd0: float, s_commit: float) -> tuple[_Window, np.ndarray, np.ndarray, int]:
+        """Solve ``w`` from ``sd0`` to rest; refine until the stages up to ``s_commit`` pass the dense
+        check. Returns the refined window, ṡ, s̈ and the index up to which ṡ is free of the stop at
+        the window's end (:func:`solve_stages`)."""
         opts, space = self.opts, self.space
         # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
         derivs = self.derivs
         derivs.drop_below(w.s[0])
+        self.feeds.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
-            feed = w.feed * (1 - opts.feed_margin) * w.tight
+            feed = self.stage_feed(w) * (1 - opts.feed_margin) * w.tight
             xcap = np.minimum(speed_caps(w.dq, self.vplan * tight, feed),
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
             try:
-                sd, sdd = solve_stages(space, w.s, w.dq, w.ddq, self.vplan * tight, self.aplan * tight,
-                                       xcap, sd0, dq_left=w.dq_left, ddq_left=w.ddq_left)
+                sd, sdd, free = solve_stages(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0,
+                                             dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable(w) from exc
-                if exc.stage is not None and attempt < opts.max_refinements:
-                    # seidel's stage LP occasionally returns NaN on a feasible stage (degenerate rows);
-                    # splitting that stage changes the LP, which cured it in the corpus cases seen.
-                    w = _insert_midpoints(space, w, np.array([min(exc.stage, w.s.size - 2)]),
-                                          opts.feed_override, parts=2)
-                    continue
-                raise fail(space.run, self.file, w.s[0 if exc.stage is None else exc.stage],
+                raise fail(space.run, self.file, w.s[0],
                            f"TOPP-RA failed on this stretch: {exc.code}") from exc
             self.topp_seconds += time.perf_counter() - started
             self.solves, self.solved = self.solves + 1, self.solved + w.s.size
@@ -270,14 +318,17 @@ class _Planner:
             # The look-ahead is checked too: it is not committed (its speeds are re-solved by the next
             # window), but its offenders are split along with the committed ones. Found only by the next
             # window, they would cost it a re-solve and often a backtrack into this commit.
+            todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       self.feed_cap, opts.check_points_per_stage,
-                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs)
+                                       lambda s: self.feeds(s)[0], opts.check_points_per_stage, FEED_POINTS,
+                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs, todo=todo)
+            joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
+            self.checked.store(w.s, sd, sdd, joint, feed)
             ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
             ratios = ratios_all[:c]
             bad = np.flatnonzero(ratios > 1 + 1e-7)  # rounding; the sample check allows 1e-6
             if bad.size == 0:
-                return w, sd, sdd
+                return w, sd, sdd, free
             if attempt == opts.max_refinements:
                 k = bad[np.argmax(ratios[bad])]
                 raise fail(space.run, self.file, w.s[k], f"limits exceeded between gridpoints by "
@@ -294,16 +345,22 @@ class _Planner:
         raise AssertionError("unreachable")
 
     def plan(self, grid: np.ndarray) -> RunPlan:
+        opts = self.opts
         commits: list[_Commit] = []
         carry: _Window | None = None
         g, sd0 = 0, 0.0
+        ahead = max(opts.window_stages // 8, 16)  # look-ahead past the commit point, stages
         while True:
-            w, stop, c = self.next_window(grid, g, carry)
-            s_commit = w.s[c]
+            held = 0 if carry is None else carry.s.size
+            stop = min(grid.size, g + max(opts.window_stages + ahead - held, 16))
+            w = self.window(grid, g, stop, carry)
+            s_commit = None
             while True:
+                end = stop == grid.size
+                if end or s_commit is None:
+                    s_commit = w.s[-1] if end else w.s[min(opts.window_stages, w.s.size - 2)]
                 try:
-                    w, sd, sdd = self.solve(w, sd0, s_commit)
-                    break
+                    w, sd, sdd, free = self.solve(w, sd0, s_commit)
                 except _StartUncontrollable as exc:
                     # Refining the window's first stages shrank its controllable set below the committed
                     # speed: re-open the previous commit and solve both together from its start. The
@@ -313,11 +370,25 @@ class _Planner:
                                    "not controllable after refinement") from None
                     prev = commits.pop()
                     w, sd0 = _Window.join(prev.w.take(slice(0, -1)), exc.w), prev.sd0
-            c = int(np.searchsorted(w.s, s_commit))
+                    continue
+                c = int(np.searchsorted(w.s, s_commit))
+                if end or free >= c:
+                    break
+                if free >= c // 2 or w.s.size > opts.max_window_stages:
+                    c = max(free, 1)
+                    break
+                # The stop at the window's end still shapes the speed before the commit point: look
+                # further ahead (the refined gridpoints are kept).
+                ahead *= 2
+                more = min(grid.size, stop + ahead)
+                w, stop = self.window(grid, stop, more, w), more
+            if not end:
+                # The next window looks ahead by twice the reach of this one's stop.
+                ahead = max(16, 2 * (w.s.size - 1 - free))
             commits.append(_Commit(w.take(slice(0, c + 1)), sd0, w.s[:c + 1], sd[:c + 1], sdd[:c]))
             if len(commits) > self.KEEP:
                 commits[-self.KEEP - 1].w = None
-            if stop == grid.size and c == w.s.size - 1:
+            if end and c == w.s.size - 1:
                 break
             sd0, carry, g = float(sd[c]), w.take(slice(c, None)), stop
         s = np.concatenate([*(k.s[:-1] for k in commits), grid[-1:]])
