@@ -40,6 +40,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
                    help="program zero in the machine frame, mm (default: centre of the workspace); "
                         "write --origin=-10,0,0 for a leading minus")
     p.add_argument("--margin", type=float, default=0.02, help="actuator limit reserve fraction (0.02)")
+    p.add_argument("--solver", choices=("closed-form", "toppra"), default="closed-form",
+                   help="TOPP-RA solver: our closed form (default) or the toppra library's LPs (a "
+                        "reference, ~3x slower; plans agree to 1e-9)")
     p.add_argument("--jobs", "-j", type=_jobs, default=os.cpu_count() or 1, metavar="N",
                    help="processes planning the runs between stops concurrently (default: the CPUs; "
                         "the output does not depend on it)")
@@ -61,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     options = PostOptions(
         servo_rate=args.servo_rate, path_tolerance=args.tolerance,
         orientation_tolerance=args.orientation_tolerance, feed_override=args.feed_override,
-        origin=args.origin, margin=args.margin,
+        origin=args.origin, margin=args.margin, solver=args.solver,
     )
     bar = _ProgressBar(sys.stderr) if sys.stderr.isatty() else None
     try:

@@ -31,7 +31,7 @@ from modpkm_cnc.output import JointStreamWriter
 from modpkm_cnc.output.viewing import ViewingChannels
 from modpkm_cnc.planning.parallel import RunTask, can_fork_planners, local_executor, plan_in_order
 from modpkm_cnc.planning.sampling import new_report, sample_run
-from modpkm_cnc.planning.topp import PlanOptions, RunPlan
+from modpkm_cnc.planning.topp import SOLVERS, PlanOptions, RunPlan
 from modpkm_cnc.planning.transition import check_joint_move, joint_move, sample_joint_move
 
 if TYPE_CHECKING:
@@ -51,7 +51,8 @@ class PostOptions:
     machine's defaults); ``feed_override`` multiplies programmed feeds (not rapids); ``origin`` is where
     the program zero (X Y Z, mm) sits in the machine frame M (None: the centre of the machine's declared
     workspace box, so a program written around its own zero runs in the middle of the workspace);
-    ``margin`` the fraction of the actuator velocity and acceleration limits kept in reserve.
+    ``margin`` the fraction of the actuator velocity and acceleration limits kept in reserve;
+    ``solver`` the TOPP-RA solver: ``closed-form`` (ours) or ``toppra`` (the library, as a reference).
     """
 
     servo_rate: float = 1000.0
@@ -60,6 +61,7 @@ class PostOptions:
     feed_override: float = 1.0
     origin: tuple[float, float, float] | None = None
     margin: float = 0.02
+    solver: str = "closed-form"
 
     def __post_init__(self) -> None:
         checks = (
@@ -68,10 +70,11 @@ class PostOptions:
             ("orientation_tolerance", self.orientation_tolerance, lambda v: v is None or v >= 0, ">= 0 deg"),
             ("feed_override", self.feed_override, lambda v: 0 < v <= 10, "in (0, 10]"),
             ("margin", self.margin, lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
+            ("solver", self.solver, lambda v: v in SOLVERS, " or ".join(SOLVERS)),
         )
         for name, value, ok, what in checks:
             try:
-                good = bool(ok(value)) and (value is None or np.isfinite(value))
+                good = bool(ok(value)) and (value is None or isinstance(value, str) or np.isfinite(value))
             except TypeError:
                 good = False
             if not good:
@@ -311,7 +314,8 @@ def post(
                                else options.orientation_tolerance),
         machine=mach.name,
     )
-    plan_options = PlanOptions(margin=options.margin, feed_override=options.feed_override)
+    plan_options = PlanOptions(margin=options.margin, feed_override=options.feed_override,
+                               solver=options.solver)
     job = {
         "program": name, "machine": mach.name, "machine_source": mach.source,
         "options": dataclasses.asdict(options), "origin": origin.tolist(),

@@ -5,7 +5,8 @@ their rates per s / s². x = ṡ² (mm²/s²), u = s̈.
 
 Between gridpoints the model is exact constant path acceleration: ṡ² is affine in s on each stage. The
 reachability analysis (Pham & Pham, TOPP-RA, 2018) is solved in closed form for our constraints (see
-:func:`solve_stages`) instead of by toppra's per-stage LPs: the same algorithm, several times faster.
+:func:`solve_stages`) instead of by toppra's per-stage LPs: the same algorithm, about 3x faster;
+toppra itself stays available as the reference (``PlanOptions.solver``, :mod:`.reference`).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from modpkm_cnc.planning.joint_path import JointSpace
+
+SOLVERS = ("closed-form", "toppra")
 
 
 @dataclass(frozen=True)
@@ -38,6 +41,11 @@ class PlanOptions:
     check_points_per_stage: int = 2  # interior points per stage of the planner's own limit check
     max_refinements: int = 12     # the first 4 halve offending stages, the rest tighten limits locally
     pose_chunk: int = 100_000     # poses per kinematics call in the dense checks
+    solver: str = "closed-form"   # or "toppra": the library's per-stage LPs (planning.reference)
+
+    def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, not {self.solver!r}")
 
 
 @dataclass(frozen=True)

@@ -250,6 +250,11 @@ class _Planner:
 
     def __init__(self, space: JointSpace, opts: PlanOptions, file: str) -> None:
         self.space, self.opts, self.file = space, opts, file
+        self.solver = solve_stages
+        if opts.solver == "toppra":
+            from modpkm_cnc.planning.reference import solve_stages_toppra  # imports toppra (~1 s)
+
+            self.solver = solve_stages_toppra
         machine = space.machine
         self.vlim, self.alim = checked_limits(machine, opts)
         self.vplan = self.vlim * (1 - opts.grid_slack)
@@ -305,8 +310,8 @@ class _Planner:
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
             try:
-                sd, sdd, free = solve_stages(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0,
-                                             dq_left=w.dq_left, ddq_left=w.ddq_left)
+                sd, sdd, free = self.solver(w.s, w.dq, w.ddq, self.aplan * tight, xcap, sd0,
+                                            dq_left=w.dq_left, ddq_left=w.ddq_left)
             except ToppFailure as exc:
                 if exc.code.startswith("start speed"):
                     raise _StartUncontrollable(w) from exc

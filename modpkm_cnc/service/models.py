@@ -36,6 +36,8 @@ class PostOptionsIn(_In):
                                             description="program zero X Y Z in the machine frame, mm")
     margin: float | None = Field(None, ge=0, lt=0.5,
                                  description="fraction of the actuator limits kept in reserve")
+    solver: Literal["closed-form", "toppra"] | None = Field(
+        None, description="TOPP-RA solver: closed-form (default) or the toppra library (a reference)")
 
 
 class JobIn(_In):
