@@ -1,4 +1,5 @@
-"""Planning-core benchmark: µs per solved gridpoint, samples/s, G-code lines/s of plan + sample.
+"""Planning-core benchmark: µs per solved gridpoint, samples/s, G-code lines/s of plan + sample, with
+our closed-form TOPP-RA solver and with the toppra library (the peer) on the same problem.
 
 A CAM-like program (short G1 chords along a smooth curve, G64 blending) on a catalog machine, built
 with the real tool path stage, planned with :func:`plan_run` and sampled at 1 kHz with the post-checks.
@@ -18,11 +19,12 @@ import numpy as np
 # Run from the repository root, not from benchmarks/ (whose other scripts would shadow packages).
 sys.path[0] = str(Path(__file__).resolve().parents[1])
 
+import modpkm_cnc.planning.reference  # noqa: E402,F401  (toppra imported here, not inside the timing)
 from modpkm_cnc.interpreter.moves import Move  # noqa: E402
 from modpkm_cnc.kinematics import load_machine  # noqa: E402
 from modpkm_cnc.path import PathOptions, Run, build_path  # noqa: E402
 from modpkm_cnc.planning.sampling import new_report, sample_run  # noqa: E402
-from modpkm_cnc.planning.topp import PlanOptions  # noqa: E402
+from modpkm_cnc.planning.topp import SOLVERS, PlanOptions  # noqa: E402
 from modpkm_cnc.planning.window import plan_run  # noqa: E402
 
 
@@ -58,35 +60,31 @@ def main() -> int:
     t_path = time.perf_counter() - t0
     runs = [r for r in items if isinstance(r, Run)]
     origin = np.zeros(len(machine.axes))
-    opts = PlanOptions(window_stages=args.window)
-    t_plan = t_sample = 0.0
-    samples = gridpoints = solved = 0
-    t_topp = 0.0
-    cycle = 0.0
-    report = new_report(machine)
-    for run in runs:
-        t0 = time.perf_counter()
-        plan = plan_run(run, machine, origin, opts, file="bench.ngc")
-        t1 = time.perf_counter()
-        for block in sample_run(plan, 1000.0, t0=cycle, report=report):
-            samples += block.t.size
-        t_sample += time.perf_counter() - t1
-        t_plan += t1 - t0
-        gridpoints += plan.gridpoints
-        solved += plan.solved_gridpoints
-        t_topp += plan.topp_seconds
-        cycle += plan.duration
-    total = t_plan + t_sample
     print(f"machine {args.machine}: {args.lines} lines, {len(runs)} runs, path {t_path:.2f} s (not counted)")
-    print(f"cycle time {cycle:.3f} s, {gridpoints} gridpoints ({gridpoints / args.lines:.2f} per line), "
-          f"{solved} solved with windows/refinements ({solved / gridpoints:.2f}x)")
-    print(f"plan   {t_plan:.3f} s = {t_plan / solved * 1e6:.1f} µs per solved gridpoint "
-          f"(checks, kinematics and windows included); TOPP-RA solver alone {t_topp / solved * 1e6:.1f} µs")
-    print(f"sample {t_sample:.3f} s for {samples} samples = {samples / t_sample:,.0f} samples/s "
-          f"(post-checked)")
-    print(f"plan + sample: {args.lines / total:,.0f} lines/s; peaks: velocity {report.vel_ratio:.4f}, "
-          f"acceleration {report.acc_ratio:.4f} of the limits, jerk {report.max_jerk.max():.3g}, "
-          f"feed ratio {report.max_feed_ratio:.6f}")
+    print("\n| TOPP-RA solver | cycle s | gridpoints | solved | plan µs/solved gp | solver alone µs/gp "
+          "| samples/s | plan + sample lines/s | peak v, a of limit |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    for solver in SOLVERS:  # ours, then the toppra library on the same problem
+        opts = PlanOptions(window_stages=args.window, solver=solver)
+        t_plan = t_sample = t_topp = cycle = 0.0
+        samples = gridpoints = solved = 0
+        report = new_report(machine)
+        for run in runs:
+            t0 = time.perf_counter()
+            plan = plan_run(run, machine, origin, opts, file="bench.ngc")
+            t1 = time.perf_counter()
+            for block in sample_run(plan, 1000.0, t0=cycle, report=report):
+                samples += block.t.size
+            t_sample += time.perf_counter() - t1
+            t_plan += t1 - t0
+            gridpoints += plan.gridpoints
+            solved += plan.solved_gridpoints
+            t_topp += plan.topp_seconds
+            cycle += plan.duration
+        rate = args.lines / (t_plan + t_sample)
+        print(f"| {solver} | {cycle:.6f} | {gridpoints} | {solved} | {t_plan / solved * 1e6:.1f} "
+              f"| {t_topp / solved * 1e6:.1f} | {samples / t_sample:,.0f} | {rate:,.0f} "
+              f"| {report.vel_ratio:.4f}, {report.acc_ratio:.4f} |")
     return 0
 
 
