@@ -21,6 +21,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 
 from modpkm_cnc.errors import GCodeError
@@ -497,34 +498,185 @@ class Interpreter:
     # -- main loop --------------------------------------------------------------------------------
     def run(self, fast: bool = True) -> Iterator[Move]:
         """All moves of the program; ``fast=False`` sends every line through the full reader."""
-        out = self.out
+        return chain.from_iterable(self._batches(fast))
+
+    def _batches(self, fast: bool) -> Iterator[list[Move]]:
+        """The moves in lists of whole lines (a few thousand at most), the program's errors as
+        :class:`GCodeError`; the moves of the lines before an error come out before the error."""
+        out = self.out    # the moves of the line being executed (emit appends to it)
+        done: list[Move] = []  # the moves of the lines executed, not yet handed out
         try:
             while True:
+                if len(done) >= _FLUSH:
+                    yield done
+                    done = []
+                # after a run of plain lines the next line is known not to be canonical
+                plain = fast and self._plain(done)
                 raw = self.src.readline()
                 if raw is None:
                     self._end_of_file()
-                    return
+                    break
                 self.raw = raw
                 self.line = self.src.lineno
-                try:
-                    move = self._canonical(raw) if fast else False
-                    if move is False and fast:
-                        move = self._fast(raw)
+                move = False
+                if fast:
+                    if not plain:
+                        move = self._canonical(raw)
                     if move is False:
-                        self._line(raw)
-                    elif move is not True:
-                        yield move
-                        continue
-                except _Stop:
-                    if out:
-                        yield from out
-                        out.clear()
-                    return
+                        move = self._fast(raw)
+                if move is False:
+                    self._line(raw)
+                elif move is not True:
+                    done.append(move)
+                    continue
                 if out:
-                    yield from out
+                    done += out
                     out.clear()
+        except _Stop:
+            done += out
+            out.clear()
+        except Exception as exc:
+            if done:
+                yield done
+            if not isinstance(exc, _PYTHON_ERRORS):
+                raise
+            if isinstance(exc, RecursionError):
+                raise self.error("expression nested too deeply") from None
+            raise self.error(f"cannot interpret this line ({type(exc).__name__}: {exc})") from None
         finally:
             self.close()
+        if done:
+            yield done
+
+    def _plain(self, done: list[Move]) -> bool:
+        """Run the plain CAM lines ahead in the read buffer, appending their moves to ``done``.
+
+        A plain line is one that :meth:`_canonical` takes, in absolute mode without rotation,
+        inverse time, canned cycle or tool length shift pending: this loop is that method with the
+        modal state in local variables and the line bookkeeping done once per run. It stops before
+        anything it does not take (leaving it to the caller, with the state as that line's
+        predecessors left it). Returns True if it stopped at a line that :meth:`_canonical` would
+        refuse (so that the caller need not try), False if it did not look at the next line.
+        """
+        src = self.src
+        lines, i = src._lines, src._i
+        stop = min(len(lines), i + _FLUSH)
+        if i >= stop or not self.absolute or self.rot or self.inverse or self.cycle_il is not None:
+            return False
+        ts = self.tlo_shift
+        if ts[0] or ts[1] or ts[2]:
+            return False
+        match = _CANON_LINE.fullmatch
+        new = tuple.__new__
+        append = done.append
+        cx, cy, cz, ca, cb, cc = self.cur
+        o0, o1, o2, o3, o4, o5 = self.off
+        scale, motion, feed, feed_unit = self.scale, self.motion, self.feed, self.feed_unit
+        feed_mm = feed * feed_unit
+        path_mode, p_tol, q_tol, tlo = self.path_mode, self.p_tol, self.q_tol, self.tlo
+        axes = self.axes
+        nx, ny, nz, na, nb, nc = ("X" not in axes, "Y" not in axes, "Z" not in axes,
+                                  "A" not in axes, "B" not in axes, "C" not in axes)
+        line = src.lineno
+        j = i
+        refused = False
+        while j < stop:
+            m = match(lines[j])
+            if m is None:
+                refused = True
+                break
+            g, x, y, z, a, b, c, z2, f = m.groups()
+            if z2 is not None:  # some posts write Z after the rotary axes
+                if z is not None:
+                    refused = True
+                    break
+                z = z2
+            if g is None:
+                if x is None and y is None and z is None and a is None and b is None and c is None:
+                    refused = True
+                    break
+                mo = motion
+                if mo is None or mo > 10:
+                    refused = True
+                    break
+            else:
+                mo = 0 if g == "0" else 10
+            if f is not None:
+                fv = float(f)
+                if fv < 0.0 or (mo and fv == 0.0):
+                    refused = True
+                    break
+                feed, feed_unit = fv, scale
+                feed_mm = fv * scale
+            elif mo and feed == 0.0:
+                refused = True
+                break
+            # no refusal past this point: the line is taken
+            lin = rot = False
+            if x is not None:
+                v = float(x) * scale
+                if v != cx:
+                    cx, lin = v, True
+                if nx:
+                    self.note_axes({"x": 0})
+                    axes, nx = self.axes, False
+            if y is not None:
+                v = float(y) * scale
+                if v != cy:
+                    cy, lin = v, True
+                if ny:
+                    self.note_axes({"y": 0})
+                    axes, ny = self.axes, False
+            if z is not None:
+                v = float(z) * scale
+                if v != cz:
+                    cz, lin = v, True
+                if nz:
+                    self.note_axes({"z": 0})
+                    axes, nz = self.axes, False
+            if a is not None:
+                v = float(a)
+                if v != ca:
+                    ca, rot = v, True
+                if na:
+                    self.note_axes({"a": 0})
+                    axes, na = self.axes, False
+            if b is not None:
+                v = float(b)
+                if v != cb:
+                    cb, rot = v, True
+                if nb:
+                    self.note_axes({"b": 0})
+                    axes, nb = self.axes, False
+            if c is not None:
+                v = float(c)
+                if v != cc:
+                    cc, rot = v, True
+                if nc:
+                    self.note_axes({"c": 0})
+                    axes, nc = self.axes, False
+            motion = mo
+            j += 1
+            line += 1
+            end = (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5)
+            if mo == 0:
+                append(new(Move, (line, "rapid", end, axes, None, None, 0, 0.0, "per_minute",
+                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+            else:
+                append(new(Move, (line, "feed", end, axes, None, None, 0,
+                                  feed if rot and not lin else feed_mm, "per_minute",
+                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+        if j > i:
+            cur = self.cur
+            cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = cx, cy, cz, ca, cb, cc
+            self.motion, self.feed, self.feed_unit = motion, feed, feed_unit
+            self.started = True
+            size = sum(map(len, lines[i:j])) + (j - i)  # each line and its newline
+            src.start = src.offset + size - len(lines[j - 1]) - 1
+            src.offset += size
+            src._i, src.lineno = j, line
+            self.raw, self.line = lines[j - 1], line
+        return refused
 
     def close(self) -> None:
         self.main.close()
@@ -564,7 +716,7 @@ class Interpreter:
             return False
         if f is not None:
             fv = float(f)
-            if fv < 0.0:
+            if fv < 0.0 or (motion and fv == 0.0):  # G1 F0: the full reader's error
                 return False
         elif motion and (self.inverse or self.feed == 0.0):
             return False
@@ -665,7 +817,7 @@ class Interpreter:
                 if self.inverse:
                     if f is None:
                         return False
-                elif f is None and self.feed == 0.0:
+                elif (self.feed if f is None else f) == 0.0:  # the full reader's error
                     return False
             if motion >= 20:
                 block = Block()
@@ -1622,13 +1774,21 @@ _FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d{1,
                           r"[ \t\r\n]*"
                           r"|[ \t\r\n]+|(.)")
 _FAST_LETTERS = frozenset("xyzabcfijkrp")
-_NUM = r"[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*"  # long numbers: full reader
-_CANON_LINE = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([01])(?![\d.])[ \t]*)?"
-                         + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?\n?")
+# Long numbers go to the full reader. The possessive and atomic parts only spare the regex engine
+# backtracking that cannot succeed (the text after a number or a blank cannot start with a digit,
+# a point or a blank; no word letter starts another word): the same lines match, with the same
+# groups, as the plain pattern with greedy "?" and "*" (tests/test_interpreter_fast.py checks it).
+_NUM = r"[ \t]*+([-+]?+(?>\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*+"
+_CANON_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([01])(?![\d.])[ \t]*+)?+"
+                         + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZABCZF") + r"\r?\n?")
 _FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}
 _AXIS_LETTERS = frozenset("xyzabc")
 _LINE_LETTERS = frozenset("xyzabcf")
 _MOTION_KINDS = frozenset(("rapid", "feed", "arc"))
+_FLUSH = 1024  # moves handed out at once, and plain lines run at once (bounds the memory)
+# Python's own errors on a line, reported as a GCodeError at that line
+_PYTHON_ERRORS = (RecursionError, ValueError, OverflowError, ZeroDivisionError, TypeError, IndexError,
+                  KeyError)
 
 
 def interpret(source: str | os.PathLike, *, text: str | None = None,
@@ -1639,16 +1799,4 @@ def interpret(source: str | os.PathLike, *, text: str | None = None,
     error messages (and whose folder is searched for subroutine files). Raises :class:`GCodeError`
     (``file:line:col: message``) for every rejected program; moves before the error are yielded.
     """
-    interp = Interpreter(source, text, options or InterpreterOptions())
-    return _guarded(interp)
-
-
-def _guarded(interp: Interpreter) -> Iterator[Move]:
-    try:
-        yield from interp.run()
-    except GCodeError:
-        raise
-    except RecursionError:
-        raise interp.error("expression nested too deeply") from None
-    except (ValueError, OverflowError, ZeroDivisionError, TypeError, IndexError, KeyError) as exc:
-        raise interp.error(f"cannot interpret this line ({type(exc).__name__}: {exc})") from None
+    return Interpreter(source, text, options or InterpreterOptions()).run()
