@@ -566,11 +566,16 @@ class Interpreter:
         ts = self.tlo_shift
         if ts[0] or ts[1] or ts[2]:
             return False
-        match = _CANON_LINE.fullmatch
+        match, arc_match = _CANON_LINE.fullmatch, _ARC_LINE.fullmatch
         new = tuple.__new__
         append = done.append
         cx, cy, cz, ca, cb, cc = self.cur
-        o0, o1, o2, o3, o4, o5 = self.off
+        off = self.off
+        o0, o1, o2, o3, o4, o5 = off
+        # the plane: its name, in-plane axes, and where its centre words are in (I, J, K)
+        pname, i1, i2, _, q1, q2, q3 = _PLANES[self.plane]
+        q1, q2, q3 = "ijk".index(q1), "ijk".index(q2), "ijk".index(q3)
+        swap, ijk_absolute, inch = self.plane == 180, self.ijk_absolute, self.inch
         scale, motion, feed, feed_unit = self.scale, self.motion, self.feed, self.feed_unit
         feed_mm = feed * feed_unit
         path_mode, p_tol, q_tol, tlo = self.path_mode, self.p_tol, self.q_tol, self.tlo
@@ -583,8 +588,52 @@ class Interpreter:
         while j < stop:
             m = match(lines[j])
             if m is None:
-                refused = True
-                break
+                m = arc_match(lines[j])
+                if m is None:
+                    refused = True
+                    break
+                # a centre-format arc (G2/G3 X Y Z I J K F): as _fast and _arc, without the Block
+                g, x, y, z, ai, aj, ak, f = m.groups()
+                mo = motion if g is None else (20 if g == "2" else 30)
+                if mo not in (20, 30) or (g is None and x is None and y is None and z is None):
+                    refused = True
+                    break
+                ijk = (ai, aj, ak)
+                u, w = ijk[q1], ijk[q2]
+                if ijk[q3] is not None or (u is None and w is None):
+                    refused = True
+                    break
+                fv = None if f is None else float(f)
+                if (feed if fv is None else fv) <= 0.0:
+                    refused = True
+                    break
+                start = (cx, cy, cz)
+                stop_ = (cx if x is None else float(x) * scale, cy if y is None else float(y) * scale,
+                         cz if z is None else float(z) * scale)
+                sx, sy, ex, ey = start[i1], start[i2], stop_[i1], stop_[i2]
+                du = (0.0 if u is None else float(u)) * scale
+                dw = (0.0 if w is None else float(w)) * scale
+                ccx, ccy = (du, dw) if ijk_absolute else (sx + du, sy + dw)
+                if _radius_fault(ccx, ccy, sx, sy, ex, ey, scale, inch) is not None:
+                    refused = True
+                    break
+                # taken (numbers of at most 40 digits: every coordinate is finite, as emit checks)
+                if fv is not None:
+                    feed, feed_unit = fv, scale
+                    feed_mm = fv * scale
+                cx, cy, cz = stop_
+                if (x is not None and nx) or (y is not None and ny) or (z is not None and nz):
+                    self.note_axes({k: 0 for k, t in (("x", x), ("y", y), ("z", z)) if t is not None})
+                    axes = self.axes
+                    nx, ny, nz = "X" not in axes, "Y" not in axes, "Z" not in axes
+                motion = mo
+                j += 1
+                line += 1
+                center = (ccy + off[i2], ccx + off[i1]) if swap else (ccx + off[i1], ccy + off[i2])
+                append(new(Move, (line, "arc", (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5),
+                                  axes, center, pname, -1 if mo == 20 else 1, feed_mm, "per_minute",
+                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+                continue
             g, x, y, z, a, b, c, z2, f = m.groups()
             if z2 is not None:  # some posts write Z after the rotary axes
                 if z is not None:
@@ -1750,20 +1799,37 @@ class Interpreter:
 
     def _check_radius(self, cx: float, cy: float, sx: float, sy: float, ex: float, ey: float,
                       a1: str, a2: str) -> None:
+        fault = _radius_fault(cx, cy, sx, sy, ex, ey, self.scale, self.inch)
+        if fault is None:
+            return
         s = self.scale
         r1 = math.hypot(cx - sx, cy - sy) / s
         r2 = math.hypot(cx - ex, cy - ey) / s
-        t_abs = _TOL_ABS[self.inch]
         A, B = a1.upper(), a2.upper()
         where = (f"start=({A}{sx / s:.4f},{B}{sy / s:.4f}) center=({A}{cx / s:.4f},{B}{cy / s:.4f}) "
                  f"end=({A}{ex / s:.4f},{B}{ey / s:.4f}) r1={r1:.4f} r2={r2:.4f}")
-        if r1 * s < _TOL_R or r2 * s < _TOL_R:
+        if fault == "zero":
             raise self.error(f"Zero-radius arc: {where}")
         abs_err = abs(r1 - r2)
         rel_err = abs_err / max(r1, r2)
-        if abs_err > 100 * t_abs or (abs_err > t_abs and rel_err > _TOL_REL):
-            raise self.error(f"Radius to end of arc differs from radius to start: {where} "
-                             f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+        raise self.error(f"Radius to end of arc differs from radius to start: {where} "
+                         f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+
+
+def _radius_fault(cx: float, cy: float, sx: float, sy: float, ex: float, ey: float, scale: float,
+                  inch: bool) -> str | None:
+    """Why LinuxCNC refuses a centre-format arc with centre (cx, cy) from (sx, sy) to (ex, ey) (mm;
+    ``scale`` mm per program unit, the tolerances being in program units): "zero" radius, radii that
+    "differ" at the start and the end, or None."""
+    r1 = math.hypot(cx - sx, cy - sy) / scale
+    r2 = math.hypot(cx - ex, cy - ey) / scale
+    if r1 * scale < _TOL_R or r2 * scale < _TOL_R:
+        return "zero"
+    abs_err = abs(r1 - r2)
+    t_abs = _TOL_ABS[inch]
+    if abs_err > 100 * t_abs or (abs_err > t_abs and abs_err / max(r1, r2) > _TOL_REL):
+        return "differs"
+    return None
 
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
@@ -1781,6 +1847,8 @@ _FAST_LETTERS = frozenset("xyzabcfijkrp")
 _NUM = r"[ \t]*+([-+]?+(?>\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*+"
 _CANON_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([01])(?![\d.])[ \t]*+)?+"
                          + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZABCZF") + r"\r?\n?")
+_ARC_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([23])(?![\d.])[ \t]*+)?+"
+                       + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZIJKF") + r"\r?\n?")
 _FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}
 _AXIS_LETTERS = frozenset("xyzabc")
 _LINE_LETTERS = frozenset("xyzabcf")
