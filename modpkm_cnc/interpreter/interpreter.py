@@ -850,9 +850,10 @@ class Interpreter:
             return False
         keys = w.keys()
         if not keys <= _FAST_LETTERS:
+            n = len(w)
             w = {k.lower(): v for k, v in w.items()}
             keys = w.keys()
-            if len(w) != len(keys) or not keys <= _FAST_LETTERS:
+            if len(w) != n or not keys <= _FAST_LETTERS:  # "X1 x2": the full reader's error
                 return False
         if g is None and not (keys & _AXIS_LETTERS):
             return False
@@ -878,6 +879,8 @@ class Interpreter:
                 if not keys <= self._seen:
                     self.note_axes(block.words)
                 self._arc(block, motion)
+                if self.cycle_il is not None:  # an arc ends a canned cycle's initial level
+                    cycles.reset(self)
                 self.motion = motion
                 return True
             if f is not None:
