@@ -665,42 +665,48 @@ class Interpreter:
             if x is not None:
                 v = float(x) * scale
                 if v != cx:
-                    cx, lin = v, True
+                    lin = True
+                cx = v
                 if nx:
                     self.note_axes({"x": 0})
                     axes, nx = self.axes, False
             if y is not None:
                 v = float(y) * scale
                 if v != cy:
-                    cy, lin = v, True
+                    lin = True
+                cy = v
                 if ny:
                     self.note_axes({"y": 0})
                     axes, ny = self.axes, False
             if z is not None:
                 v = float(z) * scale
                 if v != cz:
-                    cz, lin = v, True
+                    lin = True
+                cz = v
                 if nz:
                     self.note_axes({"z": 0})
                     axes, nz = self.axes, False
             if a is not None:
                 v = float(a)
                 if v != ca:
-                    ca, rot = v, True
+                    rot = True
+                ca = v
                 if na:
                     self.note_axes({"a": 0})
                     axes, na = self.axes, False
             if b is not None:
                 v = float(b)
                 if v != cb:
-                    cb, rot = v, True
+                    rot = True
+                cb = v
                 if nb:
                     self.note_axes({"b": 0})
                     axes, nb = self.axes, False
             if c is not None:
                 v = float(c)
                 if v != cc:
-                    cc, rot = v, True
+                    rot = True
+                cc = v
                 if nc:
                     self.note_axes({"c": 0})
                     axes, nc = self.axes, False
@@ -779,40 +785,46 @@ class Interpreter:
             if x is not None:
                 v = float(x) * scale
                 if v != cur[0]:
-                    cur[0], lin = v, True
+                    lin = True
+                cur[0] = v
             if y is not None:
                 v = float(y) * scale
                 if v != cur[1]:
-                    cur[1], lin = v, True
+                    lin = True
+                cur[1] = v
             if z is not None:
                 v = float(z) * scale
                 if v != cur[2]:
-                    cur[2], lin = v, True
+                    lin = True
+                cur[2] = v
             if a is not None:
                 v = float(a)
                 if v != cur[3]:
-                    cur[3], rot = v, True
+                    rot = True
+                cur[3] = v
             if b is not None:
                 v = float(b)
                 if v != cur[4]:
-                    cur[4], rot = v, True
+                    rot = True
+                cur[4] = v
             if c is not None:
                 v = float(c)
                 if v != cur[5]:
-                    cur[5], rot = v, True
+                    rot = True
+                cur[5] = v
         else:
             for k, t in ((0, x), (1, y), (2, z)):
                 if t is not None:
-                    v = float(t) * scale
-                    if v:
-                        cur[k] += v
+                    v = cur[k] + float(t) * scale
+                    if v != cur[k]:
                         lin = True
+                    cur[k] = v
             for k, t in ((3, a), (4, b), (5, c)):
                 if t is not None:
-                    v = float(t)
-                    if v:
-                        cur[k] += v
+                    v = cur[k] + float(t)
+                    if v != cur[k]:
                         rot = True
+                    cur[k] = v
         axes = self.axes
         if ((x and "X" not in axes) or (y and "Y" not in axes) or (z and "Z" not in axes)
                 or (a and "A" not in axes) or (b and "B" not in axes) or (c and "C" not in axes)):
@@ -907,13 +919,13 @@ class Interpreter:
                     v += cur[k]
                 if v != cur[k]:
                     lin = True
-                    cur[k] = v
+                cur[k] = v  # even when equal: -0.0 and 0.0, as the full reader
             else:
                 if not absolute:
                     v += cur[k]
                 if v != cur[k]:
                     rot = True
-                    cur[k] = v
+                cur[k] = v
         return self._straight(motion, lin, rot)
 
     def _straight(self, motion: int, lin: bool, rot: bool) -> Move:
