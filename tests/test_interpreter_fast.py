@@ -244,3 +244,13 @@ def test_fast_paths_agree_with_the_full_reader_on_the_corpus() -> None:
                 moves.append(str(exc))
             out.append(moves)
         assert out[0] == out[1], path.name
+
+
+def test_moves_come_out_before_the_full_reader_takes_the_next_line() -> None:
+    text = "G0 X1\nG0 X2\no1 while [1]\no1 endwhile\nM2\n"
+    it = Interpreter("t.ngc", text, InterpreterOptions(max_loop_iterations=10))
+    moves = it.run()
+    assert [next(moves).end[0], next(moves).end[0]] == [1, 2]
+    assert it.line == 2  # the loop has not begun
+    with pytest.raises(GCodeError, match="max_loop_iterations"):
+        next(moves)

@@ -11,6 +11,12 @@ M6 on the same or a later line, see :meth:`Interpreter._execute`).
 
 The program is read line by line from the file; loops and subroutine calls seek back in it, so memory
 does not grow with the length of the program.
+
+Plain CAM lines (G0-G3 with axis, centre and F words, no expressions) take fast paths: ``_plain``
+runs them a read buffer at a time with the modal state in local variables, ``_canonical`` and
+``_fast`` take them one by one where ``_plain`` does not (incremental mode, rotation, inverse time).
+Each refuses whatever it is not sure of, for the full reader (``run(fast=False)``, the reference:
+tests/test_interpreter_fast.py holds the fast paths to it).
 """
 
 from __future__ import annotations
@@ -501,8 +507,11 @@ class Interpreter:
         return chain.from_iterable(self._batches(fast))
 
     def _batches(self, fast: bool) -> Iterator[list[Move]]:
-        """The moves in lists of whole lines (a few thousand at most), the program's errors as
-        :class:`GCodeError`; the moves of the lines before an error come out before the error."""
+        """The moves in lists of whole lines, the program's errors as :class:`GCodeError`.
+
+        The moves of the fast paths are gathered (up to ``_FLUSH``) and handed out before the next
+        line for the full reader, so that the moves of the lines before an error, or before a long
+        loop, come out before it."""
         out = self.out    # the moves of the line being executed (emit appends to it)
         done: list[Move] = []  # the moves of the lines executed, not yet handed out
         try:
@@ -525,6 +534,9 @@ class Interpreter:
                     if move is False:
                         move = self._fast(raw)
                 if move is False:
+                    if done:  # the full reader may take long (loops) or fail: hand out what is done
+                        yield done
+                        done = []
                     self._line(raw)
                 elif move is not True:
                     done.append(move)
