@@ -251,6 +251,6 @@ def test_moves_come_out_before_the_full_reader_takes_the_next_line() -> None:
     it = Interpreter("t.ngc", text, InterpreterOptions(max_loop_iterations=10))
     moves = it.run()
     assert [next(moves).end[0], next(moves).end[0]] == [1, 2]
-    assert it.line == 2  # the loop has not begun
+    assert it.iterations == 0  # the loop has not begun
     with pytest.raises(GCodeError, match="max_loop_iterations"):
         next(moves)
