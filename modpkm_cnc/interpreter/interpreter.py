@@ -594,30 +594,24 @@ class Interpreter:
         axes = self.axes
         nx, ny, nz, na, nb, nc = ("X" not in axes, "Y" not in axes, "Z" not in axes,
                                   "A" not in axes, "B" not in axes, "C" not in axes)
-        line = src.lineno
-        j = i
-        refused = False
-        while j < stop:
-            m = match(lines[j])
+        first = line = src.lineno
+        refused = True  # unless the loop runs to its end
+        for m in map(match, lines[i:stop]):
             if m is None:
-                m = arc_match(lines[j])
+                m = arc_match(lines[i + line - first])
                 if m is None:
-                    refused = True
                     break
                 # a centre-format arc (G2/G3 X Y Z I J K F): as _fast and _arc, without the Block
                 g, x, y, z, ai, aj, ak, f = m.groups()
                 mo = motion if g is None else (20 if g == "2" else 30)
                 if mo not in (20, 30) or (g is None and x is None and y is None and z is None):
-                    refused = True
                     break
                 ijk = (ai, aj, ak)
                 u, w = ijk[q1], ijk[q2]
                 if ijk[q3] is not None or (u is None and w is None):
-                    refused = True
                     break
                 fv = None if f is None else float(f)
                 if (feed if fv is None else fv) <= 0.0:
-                    refused = True
                     break
                 start = (cx, cy, cz)
                 stop_ = (cx if x is None else float(x) * scale, cy if y is None else float(y) * scale,
@@ -627,7 +621,6 @@ class Interpreter:
                 dw = (0.0 if w is None else float(w)) * scale
                 ccx, ccy = (du, dw) if ijk_absolute else (sx + du, sy + dw)
                 if _radius_fault(ccx, ccy, sx, sy, ex, ey, scale, inch) is not None:
-                    refused = True
                     break
                 # taken (numbers of at most 40 digits: every coordinate is finite, as emit checks)
                 if fv is not None:
@@ -639,7 +632,6 @@ class Interpreter:
                     axes = self.axes
                     nx, ny, nz = "X" not in axes, "Y" not in axes, "Z" not in axes
                 motion = mo
-                j += 1
                 line += 1
                 center = (ccy + off[i2], ccx + off[i1]) if swap else (ccx + off[i1], ccy + off[i2])
                 append(new(Move, (line, "arc", (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5),
@@ -649,90 +641,105 @@ class Interpreter:
             g, x, y, z, a, b, c, z2, f = m.groups()
             if z2 is not None:  # some posts write Z after the rotary axes
                 if z is not None:
-                    refused = True
                     break
                 z = z2
             if g is None:
                 if x is None and y is None and z is None and a is None and b is None and c is None:
-                    refused = True
                     break
                 mo = motion
                 if mo is None or mo > 10:
-                    refused = True
                     break
             else:
                 mo = 0 if g == "0" else 10
             if f is not None:
                 fv = float(f)
                 if fv < 0.0 or (mo and fv == 0.0):
-                    refused = True
                     break
                 feed, feed_unit = fv, scale
                 feed_mm = fv * scale
             elif mo and feed == 0.0:
-                refused = True
                 break
             # no refusal past this point: the line is taken
-            lin = rot = False
-            if x is not None:
-                v = float(x) * scale
-                if v != cx:
-                    lin = True
-                cx = v
-                if nx:
-                    self.note_axes({"x": 0})
-                    axes, nx = self.axes, False
-            if y is not None:
-                v = float(y) * scale
-                if v != cy:
-                    lin = True
-                cy = v
-                if ny:
-                    self.note_axes({"y": 0})
-                    axes, ny = self.axes, False
-            if z is not None:
-                v = float(z) * scale
-                if v != cz:
-                    lin = True
-                cz = v
-                if nz:
-                    self.note_axes({"z": 0})
-                    axes, nz = self.axes, False
-            if a is not None:
-                v = float(a)
-                if v != ca:
-                    rot = True
-                ca = v
-                if na:
-                    self.note_axes({"a": 0})
-                    axes, na = self.axes, False
-            if b is not None:
-                v = float(b)
-                if v != cb:
-                    rot = True
-                cb = v
-                if nb:
-                    self.note_axes({"b": 0})
-                    axes, nb = self.axes, False
-            if c is not None:
-                v = float(c)
-                if v != cc:
-                    rot = True
-                cc = v
-                if nc:
-                    self.note_axes({"c": 0})
-                    axes, nc = self.axes, False
+            if a is None and b is None and c is None:  # the common case, on a fast track
+                if x is not None:
+                    cx = float(x) * scale
+                    if nx:
+                        self.note_axes({"x": 0})
+                        axes, nx = self.axes, False
+                if y is not None:
+                    cy = float(y) * scale
+                    if ny:
+                        self.note_axes({"y": 0})
+                        axes, ny = self.axes, False
+                if z is not None:
+                    cz = float(z) * scale
+                    if nz:
+                        self.note_axes({"z": 0})
+                        axes, nz = self.axes, False
+                fd = feed_mm
+            else:
+                lin = rot = False
+                if x is not None:
+                    v = float(x) * scale
+                    if v != cx:
+                        lin = True
+                    cx = v
+                    if nx:
+                        self.note_axes({"x": 0})
+                        axes, nx = self.axes, False
+                if y is not None:
+                    v = float(y) * scale
+                    if v != cy:
+                        lin = True
+                    cy = v
+                    if ny:
+                        self.note_axes({"y": 0})
+                        axes, ny = self.axes, False
+                if z is not None:
+                    v = float(z) * scale
+                    if v != cz:
+                        lin = True
+                    cz = v
+                    if nz:
+                        self.note_axes({"z": 0})
+                        axes, nz = self.axes, False
+                if a is not None:
+                    v = float(a)
+                    if v != ca:
+                        rot = True
+                    ca = v
+                    if na:
+                        self.note_axes({"a": 0})
+                        axes, na = self.axes, False
+                if b is not None:
+                    v = float(b)
+                    if v != cb:
+                        rot = True
+                    cb = v
+                    if nb:
+                        self.note_axes({"b": 0})
+                        axes, nb = self.axes, False
+                if c is not None:
+                    v = float(c)
+                    if v != cc:
+                        rot = True
+                    cc = v
+                    if nc:
+                        self.note_axes({"c": 0})
+                        axes, nc = self.axes, False
+                fd = feed if rot and not lin else feed_mm  # rotary-only moves: deg/min
             motion = mo
-            j += 1
             line += 1
             end = (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5)
-            if mo == 0:
-                append(new(Move, (line, "rapid", end, axes, None, None, 0, 0.0, "per_minute",
-                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+            if mo:
+                append(new(Move, (line, "feed", end, axes, None, None, 0, fd, "per_minute", path_mode,
+                                  p_tol, q_tol, tlo, 0.0)))
             else:
-                append(new(Move, (line, "feed", end, axes, None, None, 0,
-                                  feed if rot and not lin else feed_mm, "per_minute",
-                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+                append(new(Move, (line, "rapid", end, axes, None, None, 0, 0.0, "per_minute", path_mode,
+                                  p_tol, q_tol, tlo, 0.0)))
+        else:
+            refused = False  # the run ended at the end of the buffer or at _FLUSH lines
+        j = i + line - first
         if j > i:
             cur = self.cur
             cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = cx, cy, cz, ca, cb, cc
