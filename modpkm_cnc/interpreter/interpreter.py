@@ -584,6 +584,8 @@ class Interpreter:
         cx, cy, cz, ca, cb, cc = self.cur
         off = self.off
         o0, o1, o2, o3, o4, o5 = off
+        # the machine position (the Move's end) kept with cur: on the fast track only what changes
+        p0, p1, p2, p3, p4, p5 = cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5
         # the plane: its name, in-plane axes, and where its centre words are in (I, J, K)
         pname, i1, i2, _, q1, q2, q3 = _PLANES[self.plane]
         q1, q2, q3 = "ijk".index(q1), "ijk".index(q2), "ijk".index(q3)
@@ -627,6 +629,7 @@ class Interpreter:
                     feed, feed_unit = fv, scale
                     feed_mm = fv * scale
                 cx, cy, cz = stop_
+                p0, p1, p2 = cx + o0, cy + o1, cz + o2
                 if (x is not None and nx) or (y is not None and ny) or (z is not None and nz):
                     self.note_axes({k: 0 for k, t in (("x", x), ("y", y), ("z", z)) if t is not None})
                     axes = self.axes
@@ -634,7 +637,7 @@ class Interpreter:
                 motion = mo
                 line += 1
                 center = (ccy + off[i2], ccx + off[i1]) if swap else (ccx + off[i1], ccy + off[i2])
-                append(new(Move, (line, "arc", (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5),
+                append(new(Move, (line, "arc", (p0, p1, p2, p3, p4, p5),
                                   axes, center, pname, -1 if mo == 20 else 1, feed_mm, "per_minute",
                                   path_mode, p_tol, q_tol, tlo, 0.0)))
                 continue
@@ -663,16 +666,19 @@ class Interpreter:
             if a is None and b is None and c is None:  # the common case, on a fast track
                 if x is not None:
                     cx = float(x) * scale
+                    p0 = cx + o0
                     if nx:
                         self.note_axes({"x": 0})
                         axes, nx = self.axes, False
                 if y is not None:
                     cy = float(y) * scale
+                    p1 = cy + o1
                     if ny:
                         self.note_axes({"y": 0})
                         axes, ny = self.axes, False
                 if z is not None:
                     cz = float(z) * scale
+                    p2 = cz + o2
                     if nz:
                         self.note_axes({"z": 0})
                         axes, nz = self.axes, False
@@ -684,6 +690,7 @@ class Interpreter:
                     if v != cx:
                         lin = True
                     cx = v
+                    p0 = v + o0
                     if nx:
                         self.note_axes({"x": 0})
                         axes, nx = self.axes, False
@@ -692,6 +699,7 @@ class Interpreter:
                     if v != cy:
                         lin = True
                     cy = v
+                    p1 = v + o1
                     if ny:
                         self.note_axes({"y": 0})
                         axes, ny = self.axes, False
@@ -700,6 +708,7 @@ class Interpreter:
                     if v != cz:
                         lin = True
                     cz = v
+                    p2 = v + o2
                     if nz:
                         self.note_axes({"z": 0})
                         axes, nz = self.axes, False
@@ -708,6 +717,7 @@ class Interpreter:
                     if v != ca:
                         rot = True
                     ca = v
+                    p3 = v + o3
                     if na:
                         self.note_axes({"a": 0})
                         axes, na = self.axes, False
@@ -716,6 +726,7 @@ class Interpreter:
                     if v != cb:
                         rot = True
                     cb = v
+                    p4 = v + o4
                     if nb:
                         self.note_axes({"b": 0})
                         axes, nb = self.axes, False
@@ -724,13 +735,14 @@ class Interpreter:
                     if v != cc:
                         rot = True
                     cc = v
+                    p5 = v + o5
                     if nc:
                         self.note_axes({"c": 0})
                         axes, nc = self.axes, False
                 fd = feed if rot and not lin else feed_mm  # rotary-only moves: deg/min
             motion = mo
             line += 1
-            end = (cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5)
+            end = (p0, p1, p2, p3, p4, p5)
             if mo:
                 append(new(Move, (line, "feed", end, axes, None, None, 0, fd, "per_minute", path_mode,
                                   p_tol, q_tol, tlo, 0.0)))
