@@ -189,12 +189,13 @@ def test_the_plain_loop_takes_cam_lines(monkeypatch) -> None:
 
 # -- the regular expressions ----------------------------------------------------------------------
 
-# The plain patterns of the fast lines: greedy "?" and "*", backtracking everywhere.
+# The plain patterns of the fast lines (a line comes without its newline): greedy "?" and "*",
+# backtracking everywhere.
 _NUM = r"[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*"
 _PLAIN_CANON = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([01])(?![\d.])[ \t]*)?"
-                          + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?\n?")
+                          + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?")
 _PLAIN_ARC = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([23])(?![\d.])[ \t]*)?"
-                        + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZIJKF") + r"\r?\n?")
+                        + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZIJKF") + r"\r?")
 
 _TEXT = st.one_of(
     plain_line(), arc_line(),
