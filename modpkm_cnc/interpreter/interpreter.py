@@ -591,6 +591,7 @@ class Interpreter:
         q1, q2, q3 = "ijk".index(q1), "ijk".index(q2), "ijk".index(q3)
         swap, ijk_absolute, inch = self.plane == 180, self.ijk_absolute, self.inch
         scale, motion, feed, feed_unit = self.scale, self.motion, self.feed, self.feed_unit
+        straight = motion == 0 or motion == 10
         feed_mm = feed * feed_unit
         path_mode, p_tol, q_tol, tlo = self.path_mode, self.p_tol, self.q_tol, self.tlo
         axes = self.axes
@@ -634,7 +635,7 @@ class Interpreter:
                     self.note_axes({k: 0 for k, t in (("x", x), ("y", y), ("z", z)) if t is not None})
                     axes = self.axes
                     nx, ny, nz = "X" not in axes, "Y" not in axes, "Z" not in axes
-                motion = mo
+                motion, straight = mo, False
                 line += 1
                 center = (ccy + off[i2], ccx + off[i1]) if swap else (ccx + off[i1], ccy + off[i2])
                 append(new(Move, (line, "arc", (p0, p1, p2, p3, p4, p5),
@@ -647,11 +648,11 @@ class Interpreter:
                     break
                 z = z2
             if g is None:
+                if not straight:  # the modal motion is not G0/G1 (or there is none yet)
+                    break
                 if x is None and y is None and z is None and a is None and b is None and c is None:
                     break
                 mo = motion
-                if mo is None or mo > 10:
-                    break
             else:
                 mo = 0 if g == "0" else 10
             if f is not None:
@@ -660,7 +661,7 @@ class Interpreter:
                     break
                 feed, feed_unit = fv, scale
                 feed_mm = fv * scale
-            elif mo and feed == 0.0:
+            elif mo and not feed:
                 break
             # no refusal past this point: the line is taken
             if a is None and b is None and c is None:  # the common case, on a fast track
@@ -740,7 +741,7 @@ class Interpreter:
                         self.note_axes({"c": 0})
                         axes, nc = self.axes, False
                 fd = feed if rot and not lin else feed_mm  # rotary-only moves: deg/min
-            motion = mo
+            motion, straight = mo, True
             line += 1
             end = (p0, p1, p2, p3, p4, p5)
             if mo:
