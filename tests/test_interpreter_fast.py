@@ -200,8 +200,9 @@ _PLAIN_ARC = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([23])(?![\d.])[ \t]*
 _TEXT = st.one_of(
     plain_line(), arc_line(),
     st.text(alphabet="GgNnXxYyZzAaBbCcFfIiJjKkRr0123.-+ \t\r", max_size=30),
+    st.text(alphabet=st.characters(max_codepoint=255), max_size=20),  # lines are Latin-1: "²", "½"
     st.lists(st.sampled_from(["G", "0", "00", "1", "2", "3", "X", "Z", "K", "F", "-", ".", " ", "\t", "N",
-                              "1" * 21, "9" * 20, "."]), max_size=14).map("".join),
+                              "²", "1" * 21, "9" * 20, "."]), max_size=14).map("".join),
 )
 
 

@@ -1891,11 +1891,12 @@ _FAST_LETTERS = frozenset("xyzabcfijkrp")
 # that cannot succeed (the text after a number or a blank cannot start with a digit, a point or a
 # blank; no word letter starts another word): the same lines (without their newline) match, with the
 # same groups, as the plain pattern with greedy "?" and "*" (tests/test_interpreter_fast.py checks).
+# re.ASCII makes \d a faster [0-9]: the same, lines being Latin-1, which has no other decimal digit.
 _NUM = r"[ \t]*+([-+]?+(?:\d{1,20}+\.?+\d{0,20}+|\.\d{1,20}+))[ \t]*+"
 _CANON_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([01])(?![\d.])[ \t]*+)?+"
-                         + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZABCZF") + r"\r?")
+                         + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZABCZF") + r"\r?", re.ASCII)
 _ARC_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([23])(?![\d.])[ \t]*+)?+"
-                       + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZIJKF") + r"\r?")
+                       + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZIJKF") + r"\r?", re.ASCII)
 _FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}
 _AXIS_LETTERS = frozenset("xyzabc")
 _LINE_LETTERS = frozenset("xyzabcf")
