@@ -1,7 +1,8 @@
 """Interpreter throughput and memory: ours against LinuxCNC ``rs274 -g`` and the PyPI parser pygcode.
 
 For each program (the large/ corpus files and a long CAM program) it measures, as medians of
-``--repeats`` runs:
+``--repeats`` runs (the three tools in turn, run after run, so that the load of a shared machine
+falls on all of them alike):
 
 * ours: ``modpkm_cnc.interpreter.interpret`` consumed move by move in this process (lines/s);
 * rs274: the whole ``rs274 -g FILE OUT`` process, start-up included, trace written to a temp file;
@@ -53,13 +54,16 @@ class Result:
     rss_4x: float
 
 
-def median_seconds(run: Callable[[], object], repeats: int) -> float:
-    times = []
+def interleaved_medians(runs: dict[str, Callable[[], object]], repeats: int) -> dict[str, float]:
+    """Median wall time (s) of each run, the runs taken in turn ``repeats`` times: on a shared
+    machine a change of load then falls on every tool alike, not on whichever ran during it."""
+    times: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        for name, run in runs.items():
+            start = time.perf_counter()
+            run()
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(t) for name, t in times.items()}
 
 
 def count_ours(path: Path) -> int:
@@ -128,12 +132,14 @@ def measure(rel: str, repeats: int) -> Result:
     lines = path.read_text(errors="replace").splitlines()
     print(f"{rel}: {len(lines)} lines", file=sys.stderr)
     moves = count_ours(path)  # also warms the import and the file cache
-    ours = median_seconds(lambda: count_ours(path), repeats)
     with tempfile.TemporaryDirectory(prefix="bench-rs274-") as tmp:
         work = Path(tmp)
-        have_rs274 = shutil.which("rs274") is not None
-        rs274 = median_seconds(lambda: run_rs274(path, work), repeats) if have_rs274 else float("nan")
-        pyg = median_seconds(lambda: tokenise_pygcode(lines), repeats)
+        runs: dict[str, Callable[[], object]] = {"ours": lambda: count_ours(path),
+                                                 "pygcode": lambda: tokenise_pygcode(lines)}
+        if shutil.which("rs274") is not None:
+            runs["rs274"] = lambda: run_rs274(path, work)
+        seconds = interleaved_medians(runs, repeats)
+        ours, pyg, rs274 = seconds["ours"], seconds["pygcode"], seconds.get("rs274", float("nan"))
         rss_base = child_peak_rss(None)
         rss_1x = child_peak_rss(repeated(path, 1, work / "x1.ngc"))
         rss_4x = child_peak_rss(repeated(path, 4, work / "x4.ngc"))
@@ -143,7 +149,8 @@ def measure(rel: str, repeats: int) -> Result:
 
 def markdown(results: list[Result], repeats: int) -> str:
     head = (
-        f"Medians of {repeats} runs, one core. Lines/s = physical lines of the file / wall time. "
+        f"Medians of {repeats} runs taken in turn, one core. Lines/s = physical lines of the file / wall "
+        "time. "
         "rs274: whole process; ours: in-process iteration over the moves; pygcode: `Line()` per line. "
         "RSS: peak resident memory (VmHWM) of a child running ours (base = import only).\n\n"
         "| program | lines | moves | ours lines/s | rs274 lines/s | pygcode lines/s | ours/rs274 "
@@ -163,7 +170,7 @@ def markdown(results: list[Result], repeats: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("programs", nargs="*", help="corpus-relative paths (default: large/ + a CAM program)")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="only the CAM program")
     args = parser.parse_args(argv)
     if not CORPUS_DIR.is_dir():
