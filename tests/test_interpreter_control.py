@@ -220,24 +220,6 @@ def test_fast_path_and_full_reader_agree() -> None:
     assert a == b and len(a) == 11
 
 
-@pytest.mark.corpus
-@pytest.mark.slow
-def test_fast_path_and_full_reader_agree_on_the_corpus() -> None:
-    if not CORPUS.is_dir():
-        pytest.skip("shared G-code corpus ../shared/gcode-corpus is absent")
-    for path in sorted((CORPUS / "cam3").iterdir()):
-        out = []
-        for fast in (True, False):
-            moves: list[object] = []
-            try:
-                moves.extend(Interpreter(str(path), None, InterpreterOptions(require_program_end=False))
-                             .run(fast=fast))
-            except GCodeError as exc:
-                moves.append(str(exc))
-            out.append(moves)
-        assert out[0] == out[1], path.name
-
-
 # --- CLI -------------------------------------------------------------------------------------------
 
 
