@@ -9,6 +9,7 @@ program must give identical Move streams (signed zeros included) and identical e
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -73,7 +74,7 @@ def plain_line(draw) -> str:
 
 @st.composite
 def arc_line(draw) -> str:
-    """A centre-format arc whose end is near its circle: in tolerance or just out of it."""
+    """A centre-format arc with random end and centre words (mostly refused: the radii differ)."""
     g = draw(st.sampled_from(["G2", "G3", "G02", ""]))
     i, j = draw(number(-20, 20)), draw(number(-20, 20))
     ends = " ".join(f"{a}{draw(number(-30, 30))}" for a in draw(st.sets(st.sampled_from("XYZ"), min_size=1)))
@@ -84,9 +85,8 @@ def arc_line(draw) -> str:
 
 @st.composite
 def circle_arc(draw) -> str:
-    """G2/G3 round a centre at (I, J) from X0 Y0 to a point of that circle (rounded to 4 places)."""
-    import math
-
+    """G2/G3 round a centre at (I, J) from X0 Y0 to a point of that circle (rounded to 4 places) or
+    a little off it (out of tolerance)."""
     i, j = draw(st.floats(-10, 10)), draw(st.floats(-10, 10))
     t = draw(st.floats(0, 2 * math.pi))
     r = math.hypot(i, j) * draw(st.sampled_from([1.0, 1.0, 1.001, 1.05]))
