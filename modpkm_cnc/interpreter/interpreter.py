@@ -11,6 +11,12 @@ M6 on the same or a later line, see :meth:`Interpreter._execute`).
 
 The program is read line by line from the file; loops and subroutine calls seek back in it, so memory
 does not grow with the length of the program.
+
+Plain CAM lines (G0-G3 with axis, centre and F words, no expressions) take fast paths: ``_plain``
+runs them a read buffer at a time with the modal state in local variables, ``_canonical`` and
+``_fast`` take them one by one where ``_plain`` does not (incremental mode, rotation, inverse time).
+Each refuses whatever it is not sure of, for the full reader (``run(fast=False)``, the reference:
+tests/test_interpreter_fast.py holds the fast paths to it).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import os
 import re
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 
 from modpkm_cnc.errors import GCodeError
@@ -497,34 +504,266 @@ class Interpreter:
     # -- main loop --------------------------------------------------------------------------------
     def run(self, fast: bool = True) -> Iterator[Move]:
         """All moves of the program; ``fast=False`` sends every line through the full reader."""
-        out = self.out
+        return chain.from_iterable(self._batches(fast))
+
+    def _batches(self, fast: bool) -> Iterator[list[Move]]:
+        """The moves in lists of whole lines, the program's errors as :class:`GCodeError`.
+
+        The moves of the fast paths are gathered (up to ``_FLUSH``) and handed out before the next
+        line for the full reader, so that the moves of the lines before an error, or before a long
+        loop, come out before it."""
+        out = self.out    # the moves of the line being executed (emit appends to it)
+        done: list[Move] = []  # the moves of the lines executed, not yet handed out
         try:
             while True:
+                if len(done) >= _FLUSH:
+                    yield done
+                    done = []
+                # after a run of plain lines the next line is known not to be canonical
+                plain = fast and self._plain(done)
                 raw = self.src.readline()
                 if raw is None:
                     self._end_of_file()
-                    return
+                    break
                 self.raw = raw
                 self.line = self.src.lineno
-                try:
-                    move = self._canonical(raw) if fast else False
-                    if move is False and fast:
-                        move = self._fast(raw)
+                move = False
+                if fast:
+                    if not plain:
+                        move = self._canonical(raw)
                     if move is False:
-                        self._line(raw)
-                    elif move is not True:
-                        yield move
-                        continue
-                except _Stop:
-                    if out:
-                        yield from out
-                        out.clear()
-                    return
+                        move = self._fast(raw)
+                if move is False:
+                    if done:  # the full reader may take long (loops) or fail: hand out what is done
+                        yield done
+                        done = []
+                    self._line(raw)
+                elif move is not True:
+                    done.append(move)
+                    continue
                 if out:
-                    yield from out
+                    done += out
                     out.clear()
+        except _Stop:
+            done += out
+            out.clear()
+        except Exception as exc:
+            if done:
+                yield done
+            if not isinstance(exc, _PYTHON_ERRORS):
+                raise
+            if isinstance(exc, RecursionError):
+                raise self.error("expression nested too deeply") from None
+            raise self.error(f"cannot interpret this line ({type(exc).__name__}: {exc})") from None
         finally:
             self.close()
+        if done:
+            yield done
+
+    def _plain(self, done: list[Move]) -> bool:
+        """Run the plain CAM lines ahead in the read buffer, appending their moves to ``done``.
+
+        A plain line is one that :meth:`_canonical` takes, in absolute mode without rotation,
+        inverse time, canned cycle or tool length shift pending: this loop is that method with the
+        modal state in local variables and the line bookkeeping done once per run. It stops before
+        anything it does not take (leaving it to the caller, with the state as that line's
+        predecessors left it). Returns True if it stopped at a line that :meth:`_canonical` would
+        refuse (so that the caller need not try), False if it did not look at the next line.
+        """
+        src = self.src
+        lines, i = src._lines, src._i
+        stop = min(len(lines), i + _FLUSH)
+        if i >= stop or not self.absolute or self.rot or self.inverse or self.cycle_il is not None:
+            return False
+        ts = self.tlo_shift
+        if ts[0] or ts[1] or ts[2]:
+            return False
+        match, arc_match = _CANON_LINE.fullmatch, _ARC_LINE.fullmatch
+        new = tuple.__new__
+        append = done.append
+        cx, cy, cz, ca, cb, cc = self.cur
+        off = self.off
+        o0, o1, o2, o3, o4, o5 = off
+        # the machine position (the Move's end) kept with cur: on the fast track only what changes
+        p0, p1, p2, p3, p4, p5 = cx + o0, cy + o1, cz + o2, ca + o3, cb + o4, cc + o5
+        # the plane: its name, in-plane axes, and where its centre words are in (I, J, K)
+        pname, i1, i2, _, q1, q2, q3 = _PLANES[self.plane]
+        q1, q2, q3 = "ijk".index(q1), "ijk".index(q2), "ijk".index(q3)
+        swap, ijk_absolute, inch = self.plane == 180, self.ijk_absolute, self.inch
+        scale, motion, feed, feed_unit = self.scale, self.motion, self.feed, self.feed_unit
+        straight = motion == 0 or motion == 10
+        feed_mm = feed * feed_unit
+        path_mode, p_tol, q_tol, tlo = self.path_mode, self.p_tol, self.q_tol, self.tlo
+        axes = self.axes
+        nx, ny, nz, na, nb, nc = ("X" not in axes, "Y" not in axes, "Z" not in axes,
+                                  "A" not in axes, "B" not in axes, "C" not in axes)
+        first = line = src.lineno
+        refused = True  # unless the loop runs to its end
+        for m in map(match, lines[i:stop]):
+            if m is None:
+                m = arc_match(lines[i + line - first])
+                if m is None:
+                    break
+                # a centre-format arc (G2/G3 X Y Z I J K F): as _fast and _arc, without the Block
+                g, x, y, z, ai, aj, ak, f = m.groups()
+                mo = motion if g is None else (20 if g == "2" else 30)
+                if mo not in (20, 30) or (g is None and x is None and y is None and z is None):
+                    break
+                ijk = (ai, aj, ak)
+                u, w = ijk[q1], ijk[q2]
+                if ijk[q3] is not None or (u is None and w is None):
+                    break
+                fv = None if f is None else float(f)
+                if (feed if fv is None else fv) <= 0.0:
+                    break
+                start = (cx, cy, cz)
+                stop_ = (cx if x is None else float(x) * scale, cy if y is None else float(y) * scale,
+                         cz if z is None else float(z) * scale)
+                sx, sy, ex, ey = start[i1], start[i2], stop_[i1], stop_[i2]
+                du = (0.0 if u is None else float(u)) * scale
+                dw = (0.0 if w is None else float(w)) * scale
+                ccx, ccy = (du, dw) if ijk_absolute else (sx + du, sy + dw)
+                if _radius_fault(ccx, ccy, sx, sy, ex, ey, scale, inch) is not None:
+                    break
+                # taken (numbers of at most 40 digits: every coordinate is finite, as emit checks)
+                if fv is not None:
+                    feed, feed_unit = fv, scale
+                    feed_mm = fv * scale
+                cx, cy, cz = stop_
+                p0, p1, p2 = cx + o0, cy + o1, cz + o2
+                if (x is not None and nx) or (y is not None and ny) or (z is not None and nz):
+                    self.note_axes({k: 0 for k, t in (("x", x), ("y", y), ("z", z)) if t is not None})
+                    axes = self.axes
+                    nx, ny, nz = "X" not in axes, "Y" not in axes, "Z" not in axes
+                motion, straight = mo, False
+                line += 1
+                center = (ccy + off[i2], ccx + off[i1]) if swap else (ccx + off[i1], ccy + off[i2])
+                append(new(Move, (line, "arc", (p0, p1, p2, p3, p4, p5),
+                                  axes, center, pname, -1 if mo == 20 else 1, feed_mm, "per_minute",
+                                  path_mode, p_tol, q_tol, tlo, 0.0)))
+                continue
+            g, x, y, z, a, b, c, z2, f = m.groups()
+            if z2 is not None:  # some posts write Z after the rotary axes
+                if z is not None:
+                    break
+                z = z2
+            if g is None:
+                if not straight:  # the modal motion is not G0/G1 (or there is none yet)
+                    break
+                if x is None and y is None and z is None and a is None and b is None and c is None:
+                    break
+                mo = motion
+            else:
+                mo = 0 if g == "0" else 10
+            if f is not None:
+                fv = float(f)
+                if fv < 0.0 or (mo and fv == 0.0):
+                    break
+                feed, feed_unit = fv, scale
+                feed_mm = fv * scale
+            elif mo and not feed:
+                break
+            # no refusal past this point: the line is taken
+            if a is None and b is None and c is None:  # the common case, on a fast track
+                if x is not None:
+                    cx = float(x) * scale
+                    p0 = cx + o0
+                    if nx:
+                        self.note_axes({"x": 0})
+                        axes, nx = self.axes, False
+                if y is not None:
+                    cy = float(y) * scale
+                    p1 = cy + o1
+                    if ny:
+                        self.note_axes({"y": 0})
+                        axes, ny = self.axes, False
+                if z is not None:
+                    cz = float(z) * scale
+                    p2 = cz + o2
+                    if nz:
+                        self.note_axes({"z": 0})
+                        axes, nz = self.axes, False
+                fd = feed_mm
+            else:
+                lin = rot = False
+                if x is not None:
+                    v = float(x) * scale
+                    if v != cx:
+                        lin = True
+                    cx = v
+                    p0 = v + o0
+                    if nx:
+                        self.note_axes({"x": 0})
+                        axes, nx = self.axes, False
+                if y is not None:
+                    v = float(y) * scale
+                    if v != cy:
+                        lin = True
+                    cy = v
+                    p1 = v + o1
+                    if ny:
+                        self.note_axes({"y": 0})
+                        axes, ny = self.axes, False
+                if z is not None:
+                    v = float(z) * scale
+                    if v != cz:
+                        lin = True
+                    cz = v
+                    p2 = v + o2
+                    if nz:
+                        self.note_axes({"z": 0})
+                        axes, nz = self.axes, False
+                if a is not None:
+                    v = float(a)
+                    if v != ca:
+                        rot = True
+                    ca = v
+                    p3 = v + o3
+                    if na:
+                        self.note_axes({"a": 0})
+                        axes, na = self.axes, False
+                if b is not None:
+                    v = float(b)
+                    if v != cb:
+                        rot = True
+                    cb = v
+                    p4 = v + o4
+                    if nb:
+                        self.note_axes({"b": 0})
+                        axes, nb = self.axes, False
+                if c is not None:
+                    v = float(c)
+                    if v != cc:
+                        rot = True
+                    cc = v
+                    p5 = v + o5
+                    if nc:
+                        self.note_axes({"c": 0})
+                        axes, nc = self.axes, False
+                fd = feed if rot and not lin else feed_mm  # rotary-only moves: deg/min
+            motion, straight = mo, True
+            line += 1
+            end = (p0, p1, p2, p3, p4, p5)
+            if mo:
+                append(new(Move, (line, "feed", end, axes, None, None, 0, fd, "per_minute", path_mode,
+                                  p_tol, q_tol, tlo, 0.0)))
+            else:
+                append(new(Move, (line, "rapid", end, axes, None, None, 0, 0.0, "per_minute", path_mode,
+                                  p_tol, q_tol, tlo, 0.0)))
+        else:
+            refused = False  # the run ended at the end of the buffer or at _FLUSH lines
+        j = i + line - first
+        if j > i:
+            cur = self.cur
+            cur[0], cur[1], cur[2], cur[3], cur[4], cur[5] = cx, cy, cz, ca, cb, cc
+            self.motion, self.feed, self.feed_unit = motion, feed, feed_unit
+            self.started = True
+            size = sum(map(len, lines[i:j])) + (j - i)  # each line and its newline
+            src.start = src.offset + size - len(lines[j - 1]) - 1
+            src.offset += size
+            src._i, src.lineno = j, line
+            self.raw, self.line = lines[j - 1], line
+        return refused
 
     def close(self) -> None:
         self.main.close()
@@ -564,7 +803,7 @@ class Interpreter:
             return False
         if f is not None:
             fv = float(f)
-            if fv < 0.0:
+            if fv < 0.0 or (motion and fv == 0.0):  # G1 F0: the full reader's error
                 return False
         elif motion and (self.inverse or self.feed == 0.0):
             return False
@@ -578,40 +817,46 @@ class Interpreter:
             if x is not None:
                 v = float(x) * scale
                 if v != cur[0]:
-                    cur[0], lin = v, True
+                    lin = True
+                cur[0] = v
             if y is not None:
                 v = float(y) * scale
                 if v != cur[1]:
-                    cur[1], lin = v, True
+                    lin = True
+                cur[1] = v
             if z is not None:
                 v = float(z) * scale
                 if v != cur[2]:
-                    cur[2], lin = v, True
+                    lin = True
+                cur[2] = v
             if a is not None:
                 v = float(a)
                 if v != cur[3]:
-                    cur[3], rot = v, True
+                    rot = True
+                cur[3] = v
             if b is not None:
                 v = float(b)
                 if v != cur[4]:
-                    cur[4], rot = v, True
+                    rot = True
+                cur[4] = v
             if c is not None:
                 v = float(c)
                 if v != cur[5]:
-                    cur[5], rot = v, True
+                    rot = True
+                cur[5] = v
         else:
             for k, t in ((0, x), (1, y), (2, z)):
                 if t is not None:
-                    v = float(t) * scale
-                    if v:
-                        cur[k] += v
+                    v = cur[k] + float(t) * scale
+                    if v != cur[k]:
                         lin = True
+                    cur[k] = v
             for k, t in ((3, a), (4, b), (5, c)):
                 if t is not None:
-                    v = float(t)
-                    if v:
-                        cur[k] += v
+                    v = cur[k] + float(t)
+                    if v != cur[k]:
                         rot = True
+                    cur[k] = v
         axes = self.axes
         if ((x and "X" not in axes) or (y and "Y" not in axes) or (z and "Z" not in axes)
                 or (a and "A" not in axes) or (b and "B" not in axes) or (c and "C" not in axes)):
@@ -649,9 +894,10 @@ class Interpreter:
             return False
         keys = w.keys()
         if not keys <= _FAST_LETTERS:
+            n = len(w)
             w = {k.lower(): v for k, v in w.items()}
             keys = w.keys()
-            if len(w) != len(keys) or not keys <= _FAST_LETTERS:
+            if len(w) != n or not keys <= _FAST_LETTERS:  # "X1 x2": the full reader's error
                 return False
         if g is None and not (keys & _AXIS_LETTERS):
             return False
@@ -665,7 +911,7 @@ class Interpreter:
                 if self.inverse:
                     if f is None:
                         return False
-                elif f is None and self.feed == 0.0:
+                elif (self.feed if f is None else f) == 0.0:  # the full reader's error
                     return False
             if motion >= 20:
                 block = Block()
@@ -677,6 +923,8 @@ class Interpreter:
                 if not keys <= self._seen:
                     self.note_axes(block.words)
                 self._arc(block, motion)
+                if self.cycle_il is not None:  # an arc ends a canned cycle's initial level
+                    cycles.reset(self)
                 self.motion = motion
                 return True
             if f is not None:
@@ -703,13 +951,13 @@ class Interpreter:
                     v += cur[k]
                 if v != cur[k]:
                     lin = True
-                    cur[k] = v
+                cur[k] = v  # even when equal: -0.0 and 0.0, as the full reader
             else:
                 if not absolute:
                     v += cur[k]
                 if v != cur[k]:
                     rot = True
-                    cur[k] = v
+                cur[k] = v
         return self._straight(motion, lin, rot)
 
     def _straight(self, motion: int, lin: bool, rot: bool) -> Move:
@@ -1598,20 +1846,37 @@ class Interpreter:
 
     def _check_radius(self, cx: float, cy: float, sx: float, sy: float, ex: float, ey: float,
                       a1: str, a2: str) -> None:
+        fault = _radius_fault(cx, cy, sx, sy, ex, ey, self.scale, self.inch)
+        if fault is None:
+            return
         s = self.scale
         r1 = math.hypot(cx - sx, cy - sy) / s
         r2 = math.hypot(cx - ex, cy - ey) / s
-        t_abs = _TOL_ABS[self.inch]
         A, B = a1.upper(), a2.upper()
         where = (f"start=({A}{sx / s:.4f},{B}{sy / s:.4f}) center=({A}{cx / s:.4f},{B}{cy / s:.4f}) "
                  f"end=({A}{ex / s:.4f},{B}{ey / s:.4f}) r1={r1:.4f} r2={r2:.4f}")
-        if r1 * s < _TOL_R or r2 * s < _TOL_R:
+        if fault == "zero":
             raise self.error(f"Zero-radius arc: {where}")
         abs_err = abs(r1 - r2)
         rel_err = abs_err / max(r1, r2)
-        if abs_err > 100 * t_abs or (abs_err > t_abs and rel_err > _TOL_REL):
-            raise self.error(f"Radius to end of arc differs from radius to start: {where} "
-                             f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+        raise self.error(f"Radius to end of arc differs from radius to start: {where} "
+                         f"abs_err={abs_err:.4g} rel_err={rel_err * 100:.4f}%")
+
+
+def _radius_fault(cx: float, cy: float, sx: float, sy: float, ex: float, ey: float, scale: float,
+                  inch: bool) -> str | None:
+    """Why LinuxCNC refuses a centre-format arc with centre (cx, cy) from (sx, sy) to (ex, ey) (mm;
+    ``scale`` mm per program unit, the tolerances being in program units): "zero" radius, radii that
+    "differ" at the start and the end, or None."""
+    r1 = math.hypot(cx - sx, cy - sy) / scale
+    r2 = math.hypot(cx - ex, cy - ey) / scale
+    if r1 * scale < _TOL_R or r2 * scale < _TOL_R:
+        return "zero"
+    abs_err = abs(r1 - r2)
+    t_abs = _TOL_ABS[inch]
+    if abs_err > 100 * t_abs or (abs_err > t_abs and abs_err / max(r1, r2) > _TOL_REL):
+        return "differs"
+    return None
 
 
 _KNOWN_WORDS = frozenset("abcfhijklpqrstxyz@^")
@@ -1622,13 +1887,24 @@ _FAST_TOKENS = re.compile(r"([gxyzabcfijkrpnGXYZABCFIJKRPN])[ \t]*([-+]?(?:\d{1,
                           r"[ \t\r\n]*"
                           r"|[ \t\r\n]+|(.)")
 _FAST_LETTERS = frozenset("xyzabcfijkrp")
-_NUM = r"[ \t]*([-+]?(?:\d{1,20}\.?\d{0,20}|\.\d{1,20}))[ \t]*"  # long numbers: full reader
-_CANON_LINE = re.compile(r"[ \t]*(?:[Nn]\d+[ \t]*)?(?:[Gg]0*([01])(?![\d.])[ \t]*)?"
-                         + "".join(f"(?:[{c}{c.lower()}]{_NUM})?" for c in "XYZABCZF") + r"\r?\n?")
+# Long numbers go to the full reader. The possessive parts only spare the regex engine backtracking
+# that cannot succeed (the text after a number or a blank cannot start with a digit, a point or a
+# blank; no word letter starts another word): the same lines (without their newline) match, with the
+# same groups, as the plain pattern with greedy "?" and "*" (tests/test_interpreter_fast.py checks).
+# re.ASCII makes \d a faster [0-9]: the same, lines being Latin-1, which has no other decimal digit.
+_NUM = r"[ \t]*+([-+]?+(?:\d{1,20}+\.?+\d{0,20}+|\.\d{1,20}+))[ \t]*+"
+_CANON_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([01])(?![\d.])[ \t]*+)?+"
+                         + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZABCZF") + r"\r?", re.ASCII)
+_ARC_LINE = re.compile(r"[ \t]*+(?:[Nn]\d++[ \t]*+)?+(?:[Gg]0*([23])(?![\d.])[ \t]*+)?+"
+                       + "".join(f"(?:[{c}{c.lower()}]{_NUM}|)" for c in "XYZIJKF") + r"\r?", re.ASCII)
 _FAST_G = {"0": 0, "00": 0, "1": 10, "01": 10, "2": 20, "02": 20, "3": 30, "03": 30}
 _AXIS_LETTERS = frozenset("xyzabc")
 _LINE_LETTERS = frozenset("xyzabcf")
 _MOTION_KINDS = frozenset(("rapid", "feed", "arc"))
+_FLUSH = 1024  # moves handed out at once, and plain lines run at once (bounds the memory)
+# Python's own errors on a line, reported as a GCodeError at that line
+_PYTHON_ERRORS = (RecursionError, ValueError, OverflowError, ZeroDivisionError, TypeError, IndexError,
+                  KeyError)
 
 
 def interpret(source: str | os.PathLike, *, text: str | None = None,
@@ -1639,16 +1915,4 @@ def interpret(source: str | os.PathLike, *, text: str | None = None,
     error messages (and whose folder is searched for subroutine files). Raises :class:`GCodeError`
     (``file:line:col: message``) for every rejected program; moves before the error are yielded.
     """
-    interp = Interpreter(source, text, options or InterpreterOptions())
-    return _guarded(interp)
-
-
-def _guarded(interp: Interpreter) -> Iterator[Move]:
-    try:
-        yield from interp.run()
-    except GCodeError:
-        raise
-    except RecursionError:
-        raise interp.error("expression nested too deeply") from None
-    except (ValueError, OverflowError, ZeroDivisionError, TypeError, IndexError, KeyError) as exc:
-        raise interp.error(f"cannot interpret this line ({type(exc).__name__}: {exc})") from None
+    return Interpreter(source, text, options or InterpreterOptions()).run()
