@@ -3,6 +3,7 @@ the joint stream and independent rotation matrices, read back with the plain mca
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -200,3 +201,133 @@ def test_cli_view(tmp_path, capsys):
     assert len(_messages(out)["/joint_states"]) == -(-load(posted()).t.size // 40)
     assert main(["view", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.mcap")]) == 2
     assert not (tmp_path / "x.mcap").exists()
+
+
+class _Reference:
+    """The messages of the viewing channels as the documented dicts through ``json.dumps`` one by one
+    (the straightforward implementation that ViewingChannels' formatted text must equal byte for byte):
+    (topic, log time, sequence, data) in writing order."""
+
+    def __init__(self, joint_names, servo_rate, axes, machine=None, program="", source_lines=()):
+        self.names, self.axes, self.machine = list(joint_names), tuple(axes), machine
+        self.step, self.program, self.source = max(1, round(servo_rate / 50.0)), program, list(source_lines)
+        self.samples, self.last_line, self.out, self.seq = 0, -1, [], {}
+
+    def add(self, topic, ns, msg):
+        self.out.append((topic, ns, self.seq.setdefault(topic, 0), json.dumps(msg).encode()))
+        self.seq[topic] += 1
+
+    @staticmethod
+    def stamp(t):
+        ns = max(0, round(float(t) * 1e9))
+        return ns, {"sec": ns // 10**9, "nsec": ns % 10**9}
+
+    def write(self, t, q, qd, qdd, poses=None):
+        keep = [i for i in range(len(t)) if (self.samples + i) % self.step == 0]
+        self.samples += len(t)
+        for i in keep:
+            ns, stamp = self.stamp(t[i])
+            self.add("/joint_states", ns, {"timestamp": stamp, "joints": [
+                {"name": n, "position": float(q[i, j]) * 1e-3, "velocity": float(qd[i, j]) * 1e-3,
+                 "acceleration": float(qdd[i, j]) * 1e-3} for j, n in enumerate(self.names)]})
+        if poses is None and self.machine is not None and keep:
+            poses = np.full((len(t), len(self.axes)), np.nan)
+            poses[keep] = self.machine.forward(q[keep], check=False)
+        for i in keep if poses is not None else ():
+            ns, stamp = self.stamp(t[i])
+            pose = dict(zip(self.axes, poses[i].tolist(), strict=True))
+            xyz = {c: pose.get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
+            rot = dict(zip("xyzw", tool_quaternions(poses[i : i + 1], self.axes)[0].tolist(), strict=True))
+            self.add("/tool_pose", ns, {"timestamp": stamp, "frame_id": "machine",
+                                        "pose": {"position": xyz, "orientation": rot}})
+            self.add("/tf", ns, {"timestamp": stamp, "parent_frame_id": "machine", "child_frame_id": "tool",
+                                 "translation": xyz, "rotation": rot})
+
+    def gcode_lines(self, t, lines):
+        for ti, line in zip(t, lines, strict=True):
+            if line != self.last_line:
+                text = self.source[line - 1].strip() if 0 < line <= len(self.source) else ""
+                self.log(ti, text or f"line {line}", name="gcode", line=int(line))
+            self.last_line = line
+
+    def log(self, t, message, name="job", line=0):
+        ns, stamp = self.stamp(t)
+        self.add("/log", ns, {"timestamp": stamp, "level": 2, "message": message, "name": name,
+                              "file": self.program, "line": line})
+
+    def path(self, poses):
+        points = [{c: dict(zip(self.axes, p, strict=True)).get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
+                  for p in poses.tolist()]
+        identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+        line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": points,
+                "color": {"r": 0.1, "g": 0.6, "b": 1.0, "a": 1.0}, "colors": [], "indices": []}
+        entity = {"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "machine", "id": "tool_path",
+                  "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
+                  "metadata": [{"key": "program", "value": self.program}], "arrows": [], "cubes": [],
+                  "spheres": [], "cylinders": [], "lines": [line], "triangles": [], "texts": [], "models": []}
+        self.add("/tool_path", 0, {"deletions": [], "entities": [entity]})
+
+
+def _written(path: Path) -> list[tuple]:
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.sequence, m.data) for _, c, m in
+                make_reader(f).iter_messages(log_time_order=False)]
+
+
+def _feed(view, t, q, lines, blocks, poses=None):
+    """Both implementations get the same calls: a job start, the samples in ``blocks``, the end."""
+    view.log(0.0, "job start")
+    for a, b in blocks:
+        view.write(t[a:b], q[a:b], 2 * q[a:b], -q[a:b], poses=None if poses is None else poses[a:b])
+        view.gcode_lines(t[a:b], lines[a:b])
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(0, 400), cuts=st.lists(st.integers(1, 399), max_size=4),
+       rate=st.sampled_from([1e3, 250.0]), scale=st.sampled_from([1.0, 1e-7, 3e5]),
+       axes=st.sampled_from(["XY", "XYZAB", "YZA"]),
+       program=st.sampled_from(["job.ngc", 'we "%s" ird\n\u00e9.nc']))
+def test_messages_equal_the_straightforward_json_byte_for_byte(tmp_path_factory, n, cuts, rate, scale, axes,
+                                                              program):
+    rng = np.random.default_rng(n)
+    t = np.cumsum(rng.uniform(0.0, 2.0 / rate, n)) - 1e-4  # also a negative time: logged at 0
+    q = rng.normal(0.0, scale, (n, 3)) * rng.choice([1.0, -1.0, 0.0, -0.0], (n, 3))
+    poses = rng.normal(0.0, 30.0, (n, len(axes)))
+    lines = np.cumsum(rng.random(n) < 0.2)
+    source = ["G1 X1 %d", "  (comment \"quoted\") ", "", "M2"]
+    blocks = [(a, b) for a, b in itertools.pairwise([0, *sorted({c for c in cuts if c < n}), n])]
+    path = tmp_path_factory.mktemp("ref") / "v.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        view = ViewingChannels(w, ("q1", "j%2", 'q"3'), rate, axes=axes, program=program, source_lines=source)
+        _feed(view, t, q, lines, blocks, poses)
+        view.path(poses)
+        view.log(float(t[-1]) if n else 0.0, "job end")
+        w.finish()
+    ref = _Reference(("q1", "j%2", 'q"3'), rate, axes, program=program, source_lines=source)
+    _feed(ref, t, q, lines, blocks, poses)
+    ref.path(poses)
+    ref.log(float(t[-1]) if n else 0.0, "job end")
+    assert _written(path) == ref.out
+
+
+def test_post_like_view_equals_the_straightforward_json(tmp_path):
+    """On a real job, poses by forward kinematics of the kept samples as post writes them."""
+    rec = load(posted())
+    source = rec.program.splitlines()
+    lines = np.minimum(np.arange(rec.t.size) // 97, len(source) + 1)
+    blocks = [(a, min(a + 777, rec.t.size)) for a in range(0, rec.t.size, 777)]
+    out = tmp_path / "v.mcap"
+    with open(out, "wb") as f:
+        w = Writer(f)
+        w.start()
+        view = ViewingChannels(w, rec.machine.joint_names, rec.servo_rate, machine=rec.machine,
+                               program=rec.program_name, source_lines=source)
+        _feed(view, rec.t, rec.q, lines, blocks)
+        w.finish()
+    ref = _Reference(rec.machine.joint_names, rec.servo_rate, rec.machine.axes, machine=rec.machine,
+                     program=rec.program_name, source_lines=source)
+    _feed(ref, rec.t, rec.q, lines, blocks)
+    assert len(ref.out) > 100 and _written(out) == ref.out

@@ -58,12 +58,50 @@ def foxglove_schemas() -> dict[str, dict]:
     return {schema["title"]: schema for schema in raw.values()}
 
 
-def _time(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
 def _ns(t: float) -> int:
     return max(0, round(float(t) * 1e9))
+
+
+def _stamps(t: np.ndarray) -> np.ndarray:
+    """Log times (n,) int64 ns of times ``t`` (n,) s, as :func:`_ns` of each (ties to even, >= 0)."""
+    return np.maximum(np.rint(np.asarray(t, dtype=float) * 1e9), 0.0).astype(np.int64)
+
+
+def _literal(value: str) -> str:
+    """``value`` as a JSON string literal inside a %-template."""
+    return json.dumps(value).replace("%", "%%")
+
+
+def _fields(keys: str) -> str:
+    return ", ".join(f'"{k}": %r' for k in keys)
+
+
+# The messages are json.dumps of the documented dicts, byte for byte (default separators, floats as
+# repr): written as %-templates so that a block of messages is one format operation, not a json.dumps
+# of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference).
+_STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
+_POSE = _STAMP + f'"frame_id": {_literal(FRAME)}, "pose": {{"position": %s, "orientation": %s}}}}'
+_TF = (_STAMP + f'"parent_frame_id": {_literal(FRAME)}, "child_frame_id": {_literal(TOOL_FRAME)}, '
+       '"translation": %s, "rotation": %s}')
+_POINT = "{" + _fields("xyz") + "}"
+_QUATERNION = "{" + _fields("xyzw") + "}"
+_LOG = _STAMP + '"level": %d, "message": %s, "name": %s, "file": %s, "line": %d}'
+
+
+def _format(template: str, rows: Sequence) -> list[str]:
+    """``template % row`` for each row of ``rows`` (n, conversions) in one operation; a template with
+    newlines gives that many texts per row (JSON text never has a raw newline)."""
+    if len(rows) == 0:
+        return []
+    flat = np.asarray(rows, dtype=float).ravel().tolist() if isinstance(rows, np.ndarray) else \
+        [v for row in rows for v in row]
+    return ((template + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+
+
+def _seconds(ns: np.ndarray) -> tuple[list[int], list[int]]:
+    """The sec and nsec of log times ``ns`` (n,) as lists."""
+    sec, nsec = np.divmod(ns, 1_000_000_000)
+    return sec.tolist(), nsec.tolist()
 
 
 def tool_quaternions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
@@ -109,41 +147,46 @@ class ViewingChannels:
         self._seq = dict.fromkeys(self._channels, 0)
         self._last_line = -1
         self._path: list[np.ndarray] = []
+        self._joints = _STAMP + '"joints": [' + ", ".join(
+            f'{{"name": {_literal(n)}, "position": %r, "velocity": %r, "acceleration": %r}}'
+            for n in self.joint_names) + "]}"
 
-    def _add(self, topic: str, ns: int, msg: dict) -> None:
-        self.writer.add_message(self._channels[topic], ns, json.dumps(msg).encode(), ns, self._seq[topic])
-        self._seq[topic] += 1
+    def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
+        """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
+        data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
+        channels = [self._channels[topic] for topic in topics]
+        seqs = [self._seq[topic] for topic in topics]
+        add = self.writer.add_message
+        for i, stamp in enumerate(ns.tolist()):
+            for j, channel in enumerate(channels):
+                add(channel, stamp, data[i * len(channels) + j], stamp, seqs[j] + i)
+        for topic, seq in zip(topics, seqs, strict=True):
+            self._seq[topic] = seq + len(ns)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
               poses: np.ndarray | None = None) -> None:
         """Consecutive samples (as given to the joint stream): ``t`` (n,) s, ``q``/``qd``/``qdd`` (n, nj)
         mm, mm/s, mm/s²; optional tool ``poses`` (n, naxes) mm/deg in M."""
-        k = self.samples + np.arange(len(t))
-        keep = np.flatnonzero(k % self.step == 0)
+        keep = np.arange(-self.samples % self.step, len(t), self.step)
         self.samples += len(t)
         if keep.size == 0:
             return
-        ns = [_ns(v) for v in t[keep]]
-        pos, vel, acc = (np.asarray(a)[keep] * _MM for a in (q, qd, qdd))
-        for i, stamp in enumerate(ns):
-            joints = [{"name": n, "position": float(p), "velocity": float(v), "acceleration": float(a)}
-                      for n, p, v, a in zip(self.joint_names, pos[i], vel[i], acc[i], strict=True)]
-            self._add(JOINT_STATES_TOPIC, stamp, {"timestamp": _time(stamp), "joints": joints})
+        ns = _stamps(np.asarray(t)[keep])
+        # position, velocity, acceleration of each joint in turn (the order of the template)
+        joints = np.stack([np.asarray(a)[keep] * _MM for a in (q, qd, qdd)], axis=-1).reshape(len(keep), -1)
+        sec, nsec = _seconds(ns)
+        self._add([JOINT_STATES_TOPIC], ns, _format(self._joints, np.column_stack([sec, nsec, joints])))
         if poses is not None:
             self._poses(ns, np.asarray(poses)[keep])
         elif self.machine is not None:
             self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False))
 
-    def _poses(self, ns: list[int], poses: np.ndarray) -> None:
-        xyz, quat = tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)
-        for stamp, p, r in zip(ns, xyz.tolist(), quat.tolist(), strict=True):
-            position = dict(zip("xyz", p, strict=True))
-            rotation = dict(zip("xyzw", r, strict=True))
-            self._add(TOOL_POSE_TOPIC, stamp, {"timestamp": _time(stamp), "frame_id": FRAME,
-                                               "pose": {"position": position, "orientation": rotation}})
-            self._add(TF_TOPIC, stamp, {"timestamp": _time(stamp), "parent_frame_id": FRAME,
-                                        "child_frame_id": TOOL_FRAME, "translation": position,
-                                        "rotation": rotation})
+    def _poses(self, ns: np.ndarray, poses: np.ndarray) -> None:
+        # the position and orientation texts are the same in both messages: formatted once
+        values = _format(_POINT + "\n" + _QUATERNION,
+                         np.hstack([tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]))
+        rows = [(s, n, p, r) * 2 for s, n, p, r in zip(*_seconds(ns), values[::2], values[1::2], strict=True)]
+        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _format(_POSE + "\n" + _TF, rows))
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
@@ -160,9 +203,10 @@ class ViewingChannels:
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
         stamp = _ns(t)
-        self._add(LOG_TOPIC, stamp, {"timestamp": _time(stamp), "level": LOG_LEVELS[level],
-                                     "message": message, "name": name, "file": self.program,
-                                     "line": int(line)})
+        sec, nsec = divmod(stamp, 1_000_000_000)
+        text = _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
+                       json.dumps(self.program), int(line))
+        self._add([LOG_TOPIC], np.array([stamp]), [text])
 
     def add_path(self, poses: np.ndarray) -> None:
         """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
@@ -182,17 +226,21 @@ class ViewingChannels:
         if len(poses) > max_points:
             poses = poses[np.linspace(0, len(poses) - 1, max_points).round().astype(int)]
         stamp = _ns(t)
-        points = [dict(zip("xyz", p, strict=True)) for p in tip_positions(poses, self.axes).tolist()]
         identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-        line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": points,
+        line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": [],
                 "color": {"r": 0.1, "g": 0.6, "b": 1.0, "a": 1.0}, "colors": [], "indices": []}
-        entity = {"timestamp": _time(stamp), "frame_id": FRAME, "id": "tool_path",
-                  "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
-                  "metadata": [{"key": "program", "value": self.program}],
+        entity = {"timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
+                  "frame_id": FRAME, "id": "tool_path", "lifetime": {"sec": 0, "nsec": 0},
+                  "frame_locked": True, "metadata": [{"key": "program", "value": self.program}],
                   "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [line],
                   "triangles": [], "texts": [], "models": []}
-        self._add(PATH_TOPIC, stamp, {"deletions": [], "entities": [entity]})
+        # The points (most of the message) go in by one format operation; the last '"points": []' is
+        # the line's (nothing after it holds text of the program).
+        head, points, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
+        xyz = tip_positions(poses, self.axes)
+        strip = ", ".join([_POINT] * len(xyz)) % tuple(xyz.ravel().tolist())
+        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]])
 
 
 def write_viewing(writer: Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
