@@ -9,8 +9,10 @@ tree's. Measured, alternating peer and this tree, medians over ``--repeat`` runs
 
 - **viewing alone**: the program's posted joint stream fed to ``ViewingChannels`` in blocks as ``post``
   does (forward kinematics of the kept samples, the G-code line of every sample, the drawn path), on a
-  writer to memory; the messages of both are checked to be equal byte for byte.
+  writer to memory.
 - **whole post**: ``post`` of the program (origin from ``fit_origin``) with either ``ViewingChannels``.
+
+Every message of both (viewing alone, and all of the posted files) is checked to be equal byte for byte.
 """
 
 from __future__ import annotations
@@ -120,10 +122,12 @@ def main() -> None:
             for label, cls in classes.items():
                 POST.ViewingChannels = cls
                 try:
-                    whole[label].append(cpu(lambda: POST.post(args.program, args.machine,
-                                                              folder / "x.mcap", options=options)))
+                    whole[label].append(cpu(lambda label=label: POST.post(
+                        args.program, args.machine, folder / f"{label}.mcap", options=options)))
                 finally:
                     POST.ViewingChannels = ViewingChannels
+        files = [messages((folder / f"{label}.mcap").read_bytes()) for label in classes]
+        same = same and files[0] == files[1]
 
     def row(name: str, times: dict[str, list[float]]) -> str:
         a, b = (statistics.median(times[label]) for label in classes)
@@ -132,7 +136,8 @@ def main() -> None:
     n_msgs = len(out["this tree"])
     table = [
         f"`{args.program.name}` on {args.machine}: {summary.samples:,} samples, {n_msgs:,} viewing "
-        f"messages (equal byte for byte to {args.against}'s: {'yes' if same else 'NO'}); CPU s, median of "
+        f"messages (these and the posted files' equal to {args.against}'s byte for byte: "
+        f"{'yes' if same else 'NO'}); CPU s, median of "
         f"{args.repeat}.",
         "",
         f"| stage | {args.against} | this tree | speed-up |",
