@@ -20,16 +20,20 @@ R = R_y(B)·R_x(A) (the kinematics' convention). Log times are ns since the star
 from __future__ import annotations
 
 import base64
+import collections
 import functools
 import json
 import os
+import struct
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import MessageIndex
 from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
@@ -58,12 +62,50 @@ def foxglove_schemas() -> dict[str, dict]:
     return {schema["title"]: schema for schema in raw.values()}
 
 
-def _time(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
 def _ns(t: float) -> int:
     return max(0, round(float(t) * 1e9))
+
+
+def _stamps(t: np.ndarray) -> np.ndarray:
+    """Log times (n,) int64 ns of times ``t`` (n,) s, as :func:`_ns` of each (ties to even, >= 0)."""
+    return np.maximum(np.rint(np.asarray(t, dtype=float) * 1e9), 0.0).astype(np.int64)
+
+
+def _literal(value: str) -> str:
+    """``value`` as a JSON string literal inside a %-template."""
+    return json.dumps(value).replace("%", "%%")
+
+
+def _fields(keys: str) -> str:
+    return ", ".join(f'"{k}": %r' for k in keys)
+
+
+# The messages are json.dumps of the documented dicts, byte for byte (default separators, floats as
+# repr): written as %-templates so that a block of messages is one format operation, not a json.dumps
+# of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference).
+_STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
+_POSE = _STAMP + f'"frame_id": {_literal(FRAME)}, "pose": {{"position": %s, "orientation": %s}}}}'
+_TF = (_STAMP + f'"parent_frame_id": {_literal(FRAME)}, "child_frame_id": {_literal(TOOL_FRAME)}, '
+       '"translation": %s, "rotation": %s}')
+_POINT = "{" + _fields("xyz") + "}"
+_QUATERNION = "{" + _fields("xyzw") + "}"
+_LOG = _STAMP + '"level": %d, "message": %s, "name": %s, "file": %s, "line": %d}'
+
+
+def _format(template: str, rows: Sequence) -> list[str]:
+    """``template % row`` for each row of ``rows`` (n, conversions) in one operation; a template with
+    newlines gives that many texts per row (JSON text never has a raw newline)."""
+    if len(rows) == 0:
+        return []
+    flat = np.asarray(rows, dtype=float).ravel().tolist() if isinstance(rows, np.ndarray) else \
+        [v for row in rows for v in row]
+    return ((template + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+
+
+def _seconds(ns: np.ndarray) -> tuple[list[int], list[int]]:
+    """The sec and nsec of log times ``ns`` (n,) as lists."""
+    sec, nsec = np.divmod(ns, 1_000_000_000)
+    return sec.tolist(), nsec.tolist()
 
 
 def tool_quaternions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
@@ -80,6 +122,49 @@ def tip_positions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
     """Tip positions (n, 3) in m from poses in mm (a missing linear axis is 0)."""
     cols = [poses[:, list(axes).index(a)] if a in axes else np.zeros(len(poses)) for a in "XYZ"]
     return np.stack(cols, axis=-1) * _MM
+
+
+_RECORD = struct.Struct("<BQHIQQ")  # a Message record: opcode, length, channel, sequence, log, publish time
+
+
+def add_messages(writer: Writer, channels: list[int], stamps: list[int], sequences: list[int],
+                 data: list[bytes]) -> None:
+    """``writer.add_message(channel, stamp, data, stamp, sequence)`` for each message in turn.
+
+    On mcap's own chunked ``Writer`` the records go straight into its open chunk, the file the same
+    byte for byte (tests/test_viewing.py): add_message's own Python overhead (a dataclass, six
+    ``struct.pack`` calls and a dozen method calls per message) would be about half the time of the
+    viewing channels. This leans on mcap 1.x internals, hence the fallback for any other writer."""
+    builder = getattr(writer, "_Writer__chunk_builder", None)
+    if type(writer) is not Writer or builder is None or not hasattr(builder, "record_writer"):
+        for channel, stamp, seq, d in zip(channels, stamps, sequences, data, strict=True):
+            writer.add_message(channel, stamp, d, stamp, seq)
+        return
+    if not stamps:
+        return
+    stats, limit = writer._Writer__statistics, writer._Writer__chunk_size
+    start = min(stamps)
+    stats.message_start_time = start if stats.message_count == 0 else min(stats.message_start_time, start)
+    stats.message_end_time = max(stats.message_end_time, max(stamps))
+    stats.message_count += len(stamps)
+    for channel, count in collections.Counter(channels).items():
+        stats.channel_message_counts[channel] += count
+    buffer = builder.record_writer._buffer
+    for channel, stamp, seq, d in zip(channels, stamps, sequences, data, strict=True):
+        if builder.num_messages == 0:
+            builder.message_start_time = builder.message_end_time = stamp
+        else:
+            builder.message_start_time = min(builder.message_start_time, stamp)
+            builder.message_end_time = max(builder.message_end_time, stamp)
+        if channel not in builder.message_indices:
+            builder.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
+        builder.message_indices[channel].records.append((stamp, buffer.tell()))
+        builder.num_messages += 1
+        buffer.write(_RECORD.pack(Opcode.MESSAGE, 22 + len(d), channel, seq, stamp, stamp))
+        buffer.write(d)
+        if buffer.tell() > limit:
+            writer._Writer__finalize_chunk()  # as add_message does: a new chunk after this message
+            buffer = builder.record_writer._buffer
 
 
 class ViewingChannels:
@@ -109,41 +194,44 @@ class ViewingChannels:
         self._seq = dict.fromkeys(self._channels, 0)
         self._last_line = -1
         self._path: list[np.ndarray] = []
+        self._joints = _STAMP + '"joints": [' + ", ".join(
+            f'{{"name": {_literal(n)}, "position": %r, "velocity": %r, "acceleration": %r}}'
+            for n in self.joint_names) + "]}"
 
-    def _add(self, topic: str, ns: int, msg: dict) -> None:
-        self.writer.add_message(self._channels[topic], ns, json.dumps(msg).encode(), ns, self._seq[topic])
-        self._seq[topic] += 1
+    def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
+        """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
+        data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
+        rounds, k = len(ns), len(topics)
+        channels = [self._channels[topic] for topic in topics] * rounds
+        seqs = [self._seq[topic] + i for i in range(rounds) for topic in topics]
+        add_messages(self.writer, channels, np.repeat(ns, k).tolist(), seqs, data)
+        for topic in topics:
+            self._seq[topic] += rounds
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
               poses: np.ndarray | None = None) -> None:
         """Consecutive samples (as given to the joint stream): ``t`` (n,) s, ``q``/``qd``/``qdd`` (n, nj)
         mm, mm/s, mm/s²; optional tool ``poses`` (n, naxes) mm/deg in M."""
-        k = self.samples + np.arange(len(t))
-        keep = np.flatnonzero(k % self.step == 0)
+        keep = np.arange(-self.samples % self.step, len(t), self.step)
         self.samples += len(t)
         if keep.size == 0:
             return
-        ns = [_ns(v) for v in t[keep]]
-        pos, vel, acc = (np.asarray(a)[keep] * _MM for a in (q, qd, qdd))
-        for i, stamp in enumerate(ns):
-            joints = [{"name": n, "position": float(p), "velocity": float(v), "acceleration": float(a)}
-                      for n, p, v, a in zip(self.joint_names, pos[i], vel[i], acc[i], strict=True)]
-            self._add(JOINT_STATES_TOPIC, stamp, {"timestamp": _time(stamp), "joints": joints})
+        ns = _stamps(np.asarray(t)[keep])
+        # position, velocity, acceleration of each joint in turn (the order of the template)
+        joints = np.stack([np.asarray(a)[keep] * _MM for a in (q, qd, qdd)], axis=-1).reshape(len(keep), -1)
+        sec, nsec = _seconds(ns)
+        self._add([JOINT_STATES_TOPIC], ns, _format(self._joints, np.column_stack([sec, nsec, joints])))
         if poses is not None:
             self._poses(ns, np.asarray(poses)[keep])
         elif self.machine is not None:
             self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False))
 
-    def _poses(self, ns: list[int], poses: np.ndarray) -> None:
-        xyz, quat = tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)
-        for stamp, p, r in zip(ns, xyz.tolist(), quat.tolist(), strict=True):
-            position = dict(zip("xyz", p, strict=True))
-            rotation = dict(zip("xyzw", r, strict=True))
-            self._add(TOOL_POSE_TOPIC, stamp, {"timestamp": _time(stamp), "frame_id": FRAME,
-                                               "pose": {"position": position, "orientation": rotation}})
-            self._add(TF_TOPIC, stamp, {"timestamp": _time(stamp), "parent_frame_id": FRAME,
-                                        "child_frame_id": TOOL_FRAME, "translation": position,
-                                        "rotation": rotation})
+    def _poses(self, ns: np.ndarray, poses: np.ndarray) -> None:
+        # the position and orientation texts are the same in both messages: formatted once
+        values = _format(_POINT + "\n" + _QUATERNION,
+                         np.hstack([tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]))
+        rows = [(s, n, p, r) * 2 for s, n, p, r in zip(*_seconds(ns), values[::2], values[1::2], strict=True)]
+        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _format(_POSE + "\n" + _TF, rows))
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
@@ -160,9 +248,10 @@ class ViewingChannels:
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
         stamp = _ns(t)
-        self._add(LOG_TOPIC, stamp, {"timestamp": _time(stamp), "level": LOG_LEVELS[level],
-                                     "message": message, "name": name, "file": self.program,
-                                     "line": int(line)})
+        sec, nsec = divmod(stamp, 1_000_000_000)
+        text = _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
+                       json.dumps(self.program), int(line))
+        self._add([LOG_TOPIC], np.array([stamp]), [text])
 
     def add_path(self, poses: np.ndarray) -> None:
         """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
@@ -182,17 +271,21 @@ class ViewingChannels:
         if len(poses) > max_points:
             poses = poses[np.linspace(0, len(poses) - 1, max_points).round().astype(int)]
         stamp = _ns(t)
-        points = [dict(zip("xyz", p, strict=True)) for p in tip_positions(poses, self.axes).tolist()]
         identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
-        line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": points,
+        line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": [],
                 "color": {"r": 0.1, "g": 0.6, "b": 1.0, "a": 1.0}, "colors": [], "indices": []}
-        entity = {"timestamp": _time(stamp), "frame_id": FRAME, "id": "tool_path",
-                  "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
-                  "metadata": [{"key": "program", "value": self.program}],
+        entity = {"timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
+                  "frame_id": FRAME, "id": "tool_path", "lifetime": {"sec": 0, "nsec": 0},
+                  "frame_locked": True, "metadata": [{"key": "program", "value": self.program}],
                   "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [line],
                   "triangles": [], "texts": [], "models": []}
-        self._add(PATH_TOPIC, stamp, {"deletions": [], "entities": [entity]})
+        # The points (most of the message) go in by one format operation; the last '"points": []' is
+        # the line's (nothing after it holds text of the program).
+        head, points, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
+        xyz = tip_positions(poses, self.axes)
+        strip = ", ".join([_POINT] * len(xyz)) % tuple(xyz.ravel().tolist())
+        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]])
 
 
 def write_viewing(writer: Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
