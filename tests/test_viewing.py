@@ -3,7 +3,6 @@ the joint stream and independent rotation matrices, read back with the plain mca
 
 from __future__ import annotations
 
-import io
 import itertools
 import json
 from pathlib import Path
@@ -20,7 +19,6 @@ from modpkm_cnc.cli import main
 from modpkm_cnc.output.verify import load, replay, verify
 from modpkm_cnc.output.viewing import (
     ViewingChannels,
-    add_messages,
     add_viewing,
     foxglove_schemas,
     tool_quaternions,
@@ -333,46 +331,3 @@ def test_post_like_view_equals_the_straightforward_json(tmp_path):
                      program=rec.program_name, source_lines=source)
     _feed(ref, rec.t, rec.q, lines, blocks)
     assert len(ref.out) > 100 and _written(out) == ref.out
-
-
-@settings(max_examples=20, deadline=None)
-@given(sizes=st.lists(st.integers(0, 3000), min_size=1, max_size=40),
-       chunk=st.sampled_from([300, 5000, 2**20]),
-       batch=st.integers(1, 12))
-def test_add_messages_writes_the_file_add_message_writes(sizes, chunk, batch):
-    """Same bytes as ``Writer.add_message`` one by one, also across chunk boundaries inside a batch and
-    mixed with the writer's own calls (another channel)."""
-    rng = np.random.default_rng(len(sizes))
-    msgs = [(1 + i % 2, int(t), i // 2, rng.bytes(n)) for i, (t, n) in
-            enumerate(zip(rng.integers(0, 10**12, len(sizes)), sizes, strict=True))]  # any order
-
-    def run(fast: bool) -> bytes:
-        out = io.BytesIO()
-        w = Writer(out, chunk_size=chunk)
-        w.start()
-        sid = w.register_schema("s", "jsonschema", b"{}")
-        ids = [w.register_channel(topic, "json", sid) for topic in ("/a", "/b", "/other")]
-        for a in range(0, len(msgs), batch):
-            part = msgs[a : a + batch]
-            if fast:
-                channels, stamps, seqs, data = (list(x) for x in zip(*part, strict=True))
-                add_messages(w, [ids[c - 1] for c in channels], stamps, seqs, data)
-            else:
-                for c, t, seq, d in part:
-                    w.add_message(ids[c - 1], t, d, t, seq)
-            w.add_message(ids[2], part[0][1], b"x" * a, part[0][1], a)
-        w.finish()
-        return out.getvalue()
-
-    assert run(fast=True) == run(fast=False)
-
-
-def test_add_messages_on_any_writer_calls_add_message():
-    calls = []
-
-    class Recorder:
-        def add_message(self, *args):
-            calls.append(args)
-
-    add_messages(Recorder(), [3, 4], [10, 20], [0, 7], [b"a", b"b"])
-    assert calls == [(3, 10, b"a", 10, 0), (4, 20, b"b", 20, 7)]

@@ -20,20 +20,16 @@ R = R_y(B)·R_x(A) (the kinematics' convention). Log times are ns since the star
 from __future__ import annotations
 
 import base64
-import collections
 import functools
 import json
 import os
-import struct
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from mcap.exceptions import McapError
-from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import MessageIndex
 from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
@@ -124,49 +120,6 @@ def tip_positions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
     return np.stack(cols, axis=-1) * _MM
 
 
-_RECORD = struct.Struct("<BQHIQQ")  # a Message record: opcode, length, channel, sequence, log, publish time
-
-
-def add_messages(writer: Writer, channels: list[int], stamps: list[int], sequences: list[int],
-                 data: list[bytes]) -> None:
-    """``writer.add_message(channel, stamp, data, stamp, sequence)`` for each message in turn.
-
-    On mcap's own chunked ``Writer`` the records go straight into its open chunk, the file the same
-    byte for byte (tests/test_viewing.py): add_message's own Python overhead (a dataclass, six
-    ``struct.pack`` calls and a dozen method calls per message) would be about half the time of the
-    viewing channels. This leans on mcap 1.x internals, hence the fallback for any other writer."""
-    builder = getattr(writer, "_Writer__chunk_builder", None)
-    if type(writer) is not Writer or builder is None or not hasattr(builder, "record_writer"):
-        for channel, stamp, seq, d in zip(channels, stamps, sequences, data, strict=True):
-            writer.add_message(channel, stamp, d, stamp, seq)
-        return
-    if not stamps:
-        return
-    stats, limit = writer._Writer__statistics, writer._Writer__chunk_size
-    start = min(stamps)
-    stats.message_start_time = start if stats.message_count == 0 else min(stats.message_start_time, start)
-    stats.message_end_time = max(stats.message_end_time, max(stamps))
-    stats.message_count += len(stamps)
-    for channel, count in collections.Counter(channels).items():
-        stats.channel_message_counts[channel] += count
-    buffer = builder.record_writer._buffer
-    for channel, stamp, seq, d in zip(channels, stamps, sequences, data, strict=True):
-        if builder.num_messages == 0:
-            builder.message_start_time = builder.message_end_time = stamp
-        else:
-            builder.message_start_time = min(builder.message_start_time, stamp)
-            builder.message_end_time = max(builder.message_end_time, stamp)
-        if channel not in builder.message_indices:
-            builder.message_indices[channel] = MessageIndex(channel_id=channel, records=[])
-        builder.message_indices[channel].records.append((stamp, buffer.tell()))
-        builder.num_messages += 1
-        buffer.write(_RECORD.pack(Opcode.MESSAGE, 22 + len(d), channel, seq, stamp, stamp))
-        buffer.write(d)
-        if buffer.tell() > limit:
-            writer._Writer__finalize_chunk()  # as add_message does: a new chunk after this message
-            buffer = builder.record_writer._buffer
-
-
 class ViewingChannels:
     """Registers the viewing channels on an open ``mcap.writer.Writer`` and writes them as a job streams.
 
@@ -201,12 +154,14 @@ class ViewingChannels:
     def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
         """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
         data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
-        rounds, k = len(ns), len(topics)
-        channels = [self._channels[topic] for topic in topics] * rounds
-        seqs = [self._seq[topic] + i for i in range(rounds) for topic in topics]
-        add_messages(self.writer, channels, np.repeat(ns, k).tolist(), seqs, data)
-        for topic in topics:
-            self._seq[topic] += rounds
+        channels = [self._channels[topic] for topic in topics]
+        seqs = [self._seq[topic] for topic in topics]
+        add = self.writer.add_message
+        for i, stamp in enumerate(ns.tolist()):
+            for j, channel in enumerate(channels):
+                add(channel, stamp, data[i * len(channels) + j], stamp, seqs[j] + i)
+        for topic, seq in zip(topics, seqs, strict=True):
+            self._seq[topic] = seq + len(ns)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
               poses: np.ndarray | None = None) -> None:
