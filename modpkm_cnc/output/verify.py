@@ -36,6 +36,7 @@ TIME_BOUND = 1e-9     # s: sample k must be at k / servo_rate
 LIMIT_SLACK = 1e-9    # relative slack on the machine limits (round-off of the differences)
 FEED_SLACK = 1e-3     # relative: the planner keeps 2e-4 below the programmed feed
 _GRID = 0.2           # mm (or deg) between the dense path points that seed the nearest-point search
+_SEARCH = 1.0         # mm: beyond this a pose is off the path anyway and its nearest pass is not searched
 _ROTARY = ("A", "B", "C")
 
 
@@ -170,6 +171,9 @@ class PathMap:
         self._s = np.concatenate(grids or [np.zeros(0)])
         points = [self.pose(i, g) * self.w for i, g in enumerate(grids)]
         self._tree = cKDTree(np.concatenate(points)) if points else None
+        # widest step between neighbouring seeds (weighted mm): every path point has a seed this near
+        self._gap = max((float(np.linalg.norm(np.diff(p, axis=0), axis=1).max(initial=0.0)) for p in points),
+                        default=0.0)
 
     def pose(self, i: int, s: np.ndarray, order: int = 0) -> np.ndarray:
         """Commanded pose of run ``i`` at ``s`` for the machine file's tool (order 1: d/ds, exact;
@@ -184,9 +188,11 @@ class PathMap:
         out[:, cols] += off * shift[:, ["XYZ".index(self.axes[c]) for c in cols]]
         return out
 
-    def locate(self, poses: np.ndarray, k: int = 8, near: Located | None = None) -> Located:
+    def locate(self, poses: np.ndarray, near: Located | None = None) -> Located:
         """Nearest commanded points of ``poses`` (n, naxes); ``near``: a previous answer for nearby
-        poses to start from."""
+        poses to start from. Poses left off the path by that first Newton solve (another pass over the
+        same places, a local minimum among tiny pieces) are solved again from every seed near enough to
+        hold a nearer point, up to :data:`_SEARCH` mm away."""
         n = len(poses)
         if self._tree is None:
             return Located(np.full(n, -1), np.zeros(n), np.full(poses.shape, np.inf))
@@ -195,28 +201,32 @@ class PathMap:
             run, s, err = self._refine(self._run[j], self._s[j], poses)
         else:
             run, s, err = self._refine(near.run, near.s, poses)
-        far = np.flatnonzero(np.linalg.norm(err * self.w, axis=1) > 1e-7)
+        dist = np.linalg.norm(err * self.w, axis=1)
+        far = np.flatnonzero(dist > 1e-7)
         if far.size:
-            k = min(k, len(self._s))
-            _, jk = self._tree.query(poses[far] * self.w, k=k)
-            jk = jk.reshape(far.size, k)
-            r2, s2, e2 = self._refine(self._run[jk].ravel(), self._s[jk].ravel(),
-                                      np.repeat(poses[far], k, axis=0))
-            d2 = np.linalg.norm(e2 * self.w, axis=1).reshape(far.size, k)
-            best = np.arange(far.size) * k + d2.argmin(axis=1)
-            better = d2.min(axis=1) < np.linalg.norm(err[far] * self.w, axis=1)
-            pick, src = far[better], best[better]
-            run[pick], s[pick], err[pick] = r2[src], s2[src], e2[src]
+            owner, cand = self.candidates(poses[far], np.minimum(dist[far], _SEARCH))
+            d2 = np.linalg.norm(cand.error * self.w, axis=1)
+            best = np.full(far.size, np.inf)
+            np.minimum.at(best, owner, d2)
+            pick = np.flatnonzero(d2 == best[owner])
+            pick = pick[np.unique(owner[pick], return_index=True)[1]]  # first best per pose
+            better = d2[pick] < dist[far[owner[pick]]]
+            src, dst = pick[better], far[owner[pick[better]]]
+            run[dst], s[dst], err[dst] = cand.run[src], cand.s[src], cand.error[src]
         return Located(run, s, err)
 
-    def candidates(self, poses: np.ndarray, k: int = 12) -> Located:
-        """The refined nearest points from each of the ``k`` nearest seeds: arrays (n, k) and (n, k, naxes).
-        Where the path passes a point more than once (a plunge and its retract), all passes show up."""
-        k = min(k, len(self._s))
-        _, jk = self._tree.query(poses * self.w, k=k)
-        jk = jk.reshape(len(poses), k)
-        run, s, err = self._refine(self._run[jk].ravel(), self._s[jk].ravel(), np.repeat(poses, k, axis=0))
-        return Located(run.reshape(-1, k), s.reshape(-1, k), err.reshape(len(poses), k, -1))
+    def candidates(self, poses: np.ndarray, radius: float | np.ndarray) -> tuple[np.ndarray, Located]:
+        """The refined nearest points from every seed that can lead to a path point within ``radius``
+        (weighted mm, scalar or (n,)) of each pose: ``owner`` (m,) the pose each belongs to, and the
+        points (m,). Where the path passes a place more than once (a plunge and its retract, a null
+        move, a revisiting pass), all passes show up."""
+        r = np.broadcast_to(np.asarray(radius, dtype=float), (len(poses),)) + self._gap + 1e-9
+        hits = self._tree.query_ball_point(poses * self.w, r)
+        sizes = np.array([len(h) for h in hits], dtype=int)
+        owner = np.repeat(np.arange(len(poses)), sizes)
+        j = np.concatenate([np.asarray(h, dtype=int) for h in hits]) if owner.size else np.zeros(0, int)
+        run, s, err = self._refine(self._run[j], self._s[j], poses[owner])
+        return owner, Located(run, s, err)
 
     def _refine(self, run: np.ndarray, s: np.ndarray, poses: np.ndarray, steps: int = 8):
         """Newton on |W (c(s) - x)|² per run, s clipped to the run (a grouped loop over runs)."""
@@ -536,12 +546,12 @@ def _tool_move_check(rec: Recording) -> Check:
 
 def _any_pass_feed(pmap: PathMap, poses: np.ndarray, override: float) -> np.ndarray:
     """Largest feed over every pass of the path through each pose (within :data:`TIP_BOUND`)."""
-    cand = pmap.candidates(poses)
-    n, k = cand.run.shape
-    flat = Located(cand.run.ravel(), cand.s.ravel(), cand.error.reshape(n * k, -1))
-    feed = pmap.tip_feed(flat, override).reshape(n, k)
-    near = np.linalg.norm(cand.error * pmap.w, axis=2) <= TIP_BOUND
-    return np.where(near, feed, 0.0).max(axis=1)
+    owner, cand = pmap.candidates(poses, TIP_BOUND)
+    feed = pmap.tip_feed(cand, override)
+    near = np.linalg.norm(cand.error * pmap.w, axis=1) <= TIP_BOUND
+    out = np.zeros(len(poses))
+    np.maximum.at(out, owner[near], feed[near])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
