@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_verify_support import THREE_AXIS, posted, rewrite
+from test_verify_support import THREE_AXIS, VCARVE_INCH, posted, rewrite
 
 from modpkm_cnc.cli import main
 from modpkm_cnc.errors import ModpkmError
@@ -231,3 +231,29 @@ def test_nearest_points_match_a_brute_force_reference():
     for i, r in enumerate(runs):
         sel = loc.run == i
         np.testing.assert_allclose(r.evaluate(loc.s[sel]) + origin - poses[sel], loc.error[sel], atol=1e-12)
+
+
+def test_passes_beside_each_other_in_inch_verify():
+    """Plunges and rapid retracts 0.06 mm beside a dense earlier pass (null moves, inch units): each
+    sample is found on its own pass, so neither the path nor the feed check fails (both did when the
+    nearest-point search tried only the 8 nearest seeds, all on the other pass)."""
+    result = verify(posted("biglide3", VCARVE_INCH))
+    assert result.ok, result.table()
+    by_name = {c.name: c for c in result.checks}
+    assert by_name["tool tip on the commanded path"].value < 1e-6
+    assert by_name["tool-tip speed / programmed feed"].value > 0.99  # the F6 feed is reached and checked
+
+
+def test_points_of_the_path_are_located_on_it_where_passes_crowd():
+    """Every point of the rebuilt path, however many other passes lie near it, is found at distance 0."""
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.output.verify import PathMap
+    from modpkm_cnc.path import PathOptions, Run, build_path
+
+    runs = [r for r in build_path(interpret("v.ngc", text=VCARVE_INCH), axes=("X", "Y", "Z"),
+                                  options=PathOptions(path_tolerance=0.005)) if isinstance(r, Run)]
+    pmap = PathMap(runs, np.zeros(3), ("X", "Y", "Z"), 1.0)
+    rng = np.random.default_rng(3)
+    poses = np.concatenate([r.evaluate(rng.uniform(0.0, r.length, 300)) for r in runs])
+    loc = pmap.locate(poses)
+    assert np.linalg.norm(loc.error, axis=1).max() < 1e-6  # Newton stops within 1e-7 (weighted mm)

@@ -33,3 +33,12 @@ def test_corpus_program_verifies_and_exports(corpus_dir, tmp_path, rel):
     back = replay_gcode(rec, prog.text)
     assert back.deviation <= machine.path_tolerance + 1e-4
     assert back.duration_s == pytest.approx(rec.t[-1], abs=1e-3)
+
+
+def test_vcarve_with_revisited_places_verifies(corpus_dir, tmp_path):
+    """Inch V-carving in tiny steps with null moves, plunges and retracts beside earlier passes."""
+    path = corpus_dir / "cam3/openvoronoi_vcarve.ngc"
+    out = tmp_path / "out.mcap"
+    post(path, "biglide3", out, options=PostOptions(origin=fit_origin(path, "biglide3")))
+    result = verify(out)
+    assert result.ok, result.table()

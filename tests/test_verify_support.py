@@ -50,6 +50,23 @@ M2
 """
 
 
+
+def vcarve_inch() -> str:
+    """Inch V-carving in the style of OpenVoronoi's output: a 45° descent in 0.0002 in steps with a null
+    move (the point repeated) every third step, then plunges (G0 Z0, a null G1 to the same point, G1
+    down) each 0.0025 in beside it, where the descent crosses their line, and rapid retracts up that
+    line: every plunge and retract passes 0.06 mm from dozens of the descent's dense path points."""
+    out = ["G20 F6", "G64 P0.001", "G0 X0 Y0 Z0", "G0 Z0.1", "G0 X0 Y0", "G0 Z0", "G1 X0 Y0 Z0"]
+    for i in range(201):
+        x = 0.0002 * i
+        out += [f"G1 X{x:.4f} Y0 Z{-x:.4f}"] * (2 if i % 3 == 0 else 1)
+    for x in (0.005, 0.010, 0.015, 0.020, 0.025, 0.030, 0.035):
+        out += ["G0 Z0.1", f"G0 X{x:.4f} Y0.0025", "G0 Z0", f"G1 X{x:.4f} Y0.0025 Z0", "G1 Z-0.04"]
+    return "\n".join([*out, "G0 Z0.1", "M2"]) + "\n"
+
+
+VCARVE_INCH = vcarve_inch()
+
 @functools.cache
 def _folder() -> Path:
     folder = Path(tempfile.mkdtemp(prefix="modpkm-output-tests-"))

@@ -188,11 +188,11 @@ class PathMap:
         out[:, cols] += off * shift[:, ["XYZ".index(self.axes[c]) for c in cols]]
         return out
 
-    def locate(self, poses: np.ndarray, near: Located | None = None) -> Located:
+    def locate(self, poses: np.ndarray, k: int = 8, near: Located | None = None) -> Located:
         """Nearest commanded points of ``poses`` (n, naxes); ``near``: a previous answer for nearby
-        poses to start from. Poses left off the path by that first Newton solve (another pass over the
-        same places, a local minimum among tiny pieces) are solved again from every seed near enough to
-        hold a nearer point, up to :data:`_SEARCH` mm away."""
+        poses to start from. Poses left off the path by that first Newton solve try the ``k`` nearest
+        seeds, then (another pass over the same places, a local minimum among tiny pieces) every seed
+        near enough to hold a nearer point, up to :data:`_SEARCH` mm away."""
         n = len(poses)
         if self._tree is None:
             return Located(np.full(n, -1), np.zeros(n), np.full(poses.shape, np.inf))
@@ -201,10 +201,19 @@ class PathMap:
             run, s, err = self._refine(self._run[j], self._s[j], poses)
         else:
             run, s, err = self._refine(near.run, near.s, poses)
-        dist = np.linalg.norm(err * self.w, axis=1)
-        far = np.flatnonzero(dist > 1e-7)
-        if far.size:
-            owner, cand = self.candidates(poses[far], np.minimum(dist[far], _SEARCH))
+        k = min(k, len(self._s))
+        for search in ("nearest", "ball"):
+            dist = np.linalg.norm(err * self.w, axis=1)
+            far = np.flatnonzero(dist > 1e-7)
+            if not far.size:
+                break
+            if search == "nearest":
+                _, jk = self._tree.query(poses[far] * self.w, k=k)
+                jk = np.asarray(jk).reshape(far.size, k).ravel()
+                owner = np.repeat(np.arange(far.size), k)
+                cand = Located(*self._refine(self._run[jk], self._s[jk], poses[far][owner]))
+            else:
+                owner, cand = self.candidates(poses[far], np.minimum(dist[far], _SEARCH))
             d2 = np.linalg.norm(cand.error * self.w, axis=1)
             best = np.full(far.size, np.inf)
             np.minimum.at(best, owner, d2)
