@@ -44,29 +44,30 @@ def leg_discriminant(w: np.ndarray, e: np.ndarray, length: np.ndarray) -> np.nda
     return length**2 - dot(w, w) + g * g
 
 
-def solve_leg(w: Jet, e: np.ndarray, length: np.ndarray, sigma: np.ndarray) -> Jet:
-    """Joint value rho (and its path derivatives) of legs with ``w = b - o``: (N, K, 3) -> (N, K).
+def solve_leg(w: Jet, e: np.ndarray, length: np.ndarray, sigma: np.ndarray) -> tuple[Jet, np.ndarray]:
+    """Joint value rho (and its path derivatives) of legs with ``w = b - o``: (N, K, 3) -> (N, K), and
+    the discriminants L² - |w|² + (e·w)² (N, K) mm² for the caller's reach check.
 
-    The caller has checked reach; the discriminant is clipped at 0 so that a grazing pose gives the
-    serial-singular value instead of NaN.
+    The discriminant is clipped at 0 so that a grazing pose gives the serial-singular value instead of
+    NaN; an unreachable pose gives a value the caller must reject.
     """
     g = dot(w.value, e)
-    disc = np.maximum(length**2 - dot(w.value, w.value) + g * g, 0.0)
-    root = np.sqrt(disc)
+    disc = length**2 - dot(w.value, w.value) + g * g
+    root = np.sqrt(np.maximum(disc, 0.0))
     rho = g + sigma * root
     if w.d1 is None:
-        return Jet(rho)
+        return Jet(rho), disc
     g1 = dot(w.d1, e)
     disc1 = -2.0 * dot(w.value, w.d1) + 2.0 * g * g1
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_root = 1.0 / root
         rho1 = g1 + sigma * 0.5 * disc1 * inv_root
         if w.d2 is None:
-            return Jet(rho, rho1)
+            return Jet(rho, rho1), disc
         g2 = dot(w.d2, e)
         disc2 = -2.0 * (dot(w.d1, w.d1) + dot(w.value, w.d2)) + 2.0 * (g1 * g1 + g * g2)
         rho2 = g2 + sigma * (0.5 * disc2 * inv_root - 0.25 * disc1 * disc1 * inv_root**3)
-    return Jet(rho, rho1, rho2)
+    return Jet(rho, rho1, rho2), disc
 
 
 def ry_apply(p: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> np.ndarray:
@@ -110,20 +111,48 @@ def rotated(beta: np.ndarray, gamma: np.ndarray, vectors: np.ndarray, order: int
     return out
 
 
-def rotate(beta: Jet, gamma: Jet, vectors: np.ndarray) -> Jet:
-    """R(beta, gamma)·v for fixed body vectors v (K, 3): (N, K, 3) with path derivatives.
+def rotate(beta: np.ndarray, gamma: np.ndarray | None, vectors: np.ndarray) -> np.ndarray:
+    """R(beta, gamma)·v for fixed body vectors v (M, 3) along a path: (O, N, M, 3).
 
-    ``beta``/``gamma`` hold rad and their derivatives along the path; second derivatives use the exact
-    products R_ββ β'² + 2 R_βγ β'γ' + R_γγ γ'² + R_β β'' + R_γ γ''.
+    ``beta``/``gamma`` (O, N) stack the angles (rad) and their path derivatives (O = 1, 2 or 3);
+    ``gamma`` None is 0 (one rotation). The exact jets R_β β' + R_γ γ' and R_ββ β'² + 2 R_βγ β'γ' +
+    R_γγ γ'² + R_β β'' + R_γ γ'', component by component in closed form: every partial is ± a product
+    already formed for R·v, so a small batch costs a few dozen array operations.
     """
-    order = 0 if beta.d1 is None else 1 if beta.d2 is None else 2
-    parts = rotated(beta.value, gamma.value, vectors, order)
-    if order == 0:
-        return Jet(parts[0])
-    b1, g1 = beta.d1[:, None, None], gamma.d1[:, None, None]
-    d1 = parts[1] * b1 + parts[2] * g1
+    order, n = beta.shape
+    x, y, z = vectors.T
+    cb, sb = np.cos(beta[0])[:, None], np.sin(beta[0])[:, None]
+    if gamma is None:
+        wy, wz = y, z  # R_x(0)·v
+    else:
+        cg, sg = np.cos(gamma[0])[:, None], np.sin(gamma[0])[:, None]
+        wy, wz = y * cg - z * sg, y * sg + z * cg
+    out = np.empty((order, n, len(vectors), 3))
+    rx = out[0, ..., 0] = x * cb + wz * sb  # R·v = (rx, wy, rz); R_β·v = (rz, 0, -rx)
+    rz = out[0, ..., 2] = wz * cb - x * sb
+    out[0, ..., 1] = wy
     if order == 1:
-        return Jet(parts[0], d1)
-    b2, g2 = beta.d2[:, None, None], gamma.d2[:, None, None]
-    d2 = parts[3] * b1**2 + 2.0 * parts[4] * b1 * g1 + parts[5] * g1**2 + parts[1] * b2 + parts[2] * g2
-    return Jet(parts[0], d1, d2)
+        return out
+    b1 = beta[1][:, None]
+    if gamma is None:
+        out[1, ..., 0] = rz * b1
+        out[1, ..., 1] = 0.0
+        out[1, ..., 2] = -rx * b1
+        if order == 3:
+            b2, b1sq = beta[2][:, None], b1**2
+            out[2, ..., 0] = rz * b2 - rx * b1sq  # R_ββ·v = -(rx, 0, rz)
+            out[2, ..., 1] = 0.0
+            out[2, ..., 2] = -rz * b1sq - rx * b2
+        return out
+    g1 = gamma[1][:, None]
+    gx, gz = wy * sb, wy * cb  # R_γ·v = (gx, -wz, gz), R_βγ·v = (gz, 0, -gx)
+    out[1, ..., 0] = rz * b1 + gx * g1
+    out[1, ..., 1] = -wz * g1
+    out[1, ..., 2] = -rx * b1 + gz * g1
+    if order == 3:
+        b2, g2, b1sq, g1sq = beta[2][:, None], gamma[2][:, None], b1**2, g1**2
+        # R_γγ·v = (-wz sb, -wy, -wz cb); sums in the order of the formula above
+        out[2, ..., 0] = -rx * b1sq + 2.0 * gz * b1 * g1 - wz * sb * g1sq + rz * b2 + gx * g2
+        out[2, ..., 1] = -wy * g1sq - wz * g2
+        out[2, ..., 2] = -rz * b1sq - 2.0 * gx * b1 * g1 - wz * cb * g1sq - rx * b2 + gz * g2
+    return out

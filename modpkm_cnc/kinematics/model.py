@@ -10,6 +10,7 @@ Inside this module angles are radians and matrix columns follow the axis order w
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -54,13 +55,35 @@ class Geometry:
     def axis(self, letter: str) -> int | None:
         return self.axes.index(letter) if letter in self.axes else None
 
-    @property
+    @cached_property
     def translation_axes(self) -> list[int]:
         return [i for i, a in enumerate(self.axes) if a in "XYZ"]
 
-    @property
+    @cached_property
     def rotation_axes(self) -> list[int]:
         return [i for i, a in enumerate(self.axes) if a in "AB"]
+
+    @cached_property
+    def layout(self) -> Layout:
+        """Index arrays and constants derived once per geometry (a small batch would rebuild them)."""
+        puu = np.flatnonzero(self.leg_puu)
+        angles = [self.axes.index(a) for a in "BA" if a in self.axes]
+        return Layout(has_z="Z" in self.axes, has_beta="B" in self.axes, has_gamma="A" in self.axes,
+                      angle_columns=angles, rotated=np.vstack([_Z, self.attachment[puu]]), puu=puu,
+                      plane_offset=np.array([[self.plane_z], [0.0], [0.0]]))
+
+
+class Layout(NamedTuple):
+    """Per-geometry constants of :func:`pivot`: which pose columns exist, the body vectors to rotate
+    (tool axis z, then the PUU attachments c_k), the PUU leg indices and the plane offset per order."""
+
+    has_z: bool
+    has_beta: bool
+    has_gamma: bool
+    angle_columns: list[int]
+    rotated: np.ndarray
+    puu: np.ndarray
+    plane_offset: np.ndarray
 
 
 class Pivot(NamedTuple):
@@ -77,74 +100,64 @@ class Pivot(NamedTuple):
     rho_s: Jet | None
 
 
-def _column(geom: Geometry, arrays: tuple, letter: str, scale: float) -> Jet:
-    i = geom.axis(letter)
-    n = len(arrays[0])
-    if i is None:
-        zero = np.zeros(n)
-        return Jet(zero, None if arrays[1] is None else zero, None if arrays[2] is None else zero)
-    return Jet(*(None if a is None else a[:, i] * scale for a in arrays))
-
-
-def _add(a: Jet, b: Jet, scale: float = 1.0) -> Jet:
-    return Jet(*(None if x is None else x + scale * y for x, y in zip(a, b, strict=True)))
-
-
 def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
           d2: np.ndarray | None = None) -> Pivot:
-    """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg."""
-    arrays = (poses, d1, d2)
-    beta, gamma = _column(geom, arrays, "B", DEG), _column(geom, arrays, "A", DEG)
-    xyz = [_column(geom, arrays, c, 1.0) for c in "XYZ"]
-    t = Jet(*(None if a is None else np.stack([c[k] for c in xyz], axis=-1) for k, a in enumerate(arrays)))
+    """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg.
+
+    The orders are stacked on a leading axis (value, d/ds, d²/ds²) so that every linear step is one
+    array operation whatever the order; only the rotation is expanded by hand (see ``legs.rotate``).
+    """
+    x = _stack(poses, d1, d2)
+    order, n = x.shape[:2]
+    lay = geom.layout
+    angles = x[..., lay.angle_columns] * DEG if lay.angle_columns else np.zeros((order, n, 0))
+    beta = angles[..., 0] if lay.has_beta else np.zeros((order, n))
+    gamma = angles[..., -1] if lay.has_gamma else np.zeros((order, n))
+    p = np.empty((order, n, 3))
+    p[..., :2] = x[..., :2]
+    p[..., 2] = x[..., 2] if lay.has_z else 0.0
     if geom.rotation:
-        u = rotate(beta, gamma, _Z)
-        u = Jet(*(None if x is None else x[:, 0] for x in u))
+        rot = rotate(beta, gamma if lay.has_gamma else None, lay.rotated)
+        u = rot[:, :, 0]
+        p += geom.tool_length * u
     else:
-        ones = np.broadcast_to(_Z, t.value.shape)
-        zero = np.zeros_like(t.value)
-        u = Jet(ones, None if d1 is None else zero, None if d2 is None else zero)
-    p = _add(t, u, geom.tool_length)
-    if geom.axis("Z") is None:  # planar module without a serial axis: P stays in its plane
-        p = Jet(*(None if x is None else x.copy() for x in p))
-        p.value[:, 2] = geom.plane_z
-        for x in p[1:]:
-            if x is not None:
-                x[:, 2] = 0.0
+        u = np.zeros((order, n, 3))
+        u[0, :, 2] = 1.0
+        p[0, :, 2] += geom.tool_length
+    if not lay.has_z:  # planar module without a serial axis: P stays in its plane
+        p[..., 2] = lay.plane_offset[:order]
     rho_s = None
     base = p
     if geom.serial_joint >= 0:
         s = geom.serial_direction
-        rho_s = Jet(*(None if x is None else (x[:, 2] - (geom.plane_z if k == 0 else 0.0)) / s[2]
-                      for k, x in enumerate(p)))
-        base = Jet(*(None if x is None else x - y[:, None] * s for x, y in zip(p, rho_s, strict=True)))
-    r = _body_vectors(geom, beta, gamma, len(poses), d1 is not None, d2 is not None)
-    w = Jet(*(None if x is None else x[:, None, :] + y - (geom.origin if k == 0 else 0.0)
-              for k, (x, y) in enumerate(zip(base, r, strict=True))))
-    return Pivot(p, base, r, w, u, beta, gamma, rho_s)
+        rho_s = (p[..., 2] - lay.plane_offset[:order]) / s[2]
+        base = p - rho_s[..., None] * s
+    r = np.zeros((order, n, len(geom.leg_joint), 3))
+    r[0] = geom.attachment
+    if lay.puu.size:
+        r[:, :, lay.puu] = rot[:, :, 1:]
+    w = base[:, :, None, :] + r
+    w[0] -= geom.origin
+    return Pivot(*(Jet(*a) for a in (p, base, r, w, u, beta, gamma)), None if rho_s is None else Jet(*rho_s))
 
 
-def _body_vectors(geom: Geometry, beta: Jet, gamma: Jet, n: int, first: bool, second: bool) -> Jet:
-    """r_k = b_k - P_base: d_k for PPa legs, R·c_k for PUU legs, (N, K, 3)."""
-    k = len(geom.leg_joint)
-    val = np.broadcast_to(geom.attachment, (n, k, 3)).copy()
-    d1 = np.zeros((n, k, 3)) if first else None
-    d2 = np.zeros((n, k, 3)) if second else None
-    if geom.leg_puu.any():
-        rot = rotate(beta, gamma, geom.attachment[geom.leg_puu])
-        val[:, geom.leg_puu] = rot.value
-        if first:
-            d1[:, geom.leg_puu] = rot.d1
-        if second:
-            d2[:, geom.leg_puu] = rot.d2
-    return Jet(val, d1, d2)
+def _stack(poses: np.ndarray, d1: np.ndarray | None, d2: np.ndarray | None) -> np.ndarray:
+    """(O, N, naxes): the poses and the derivatives given (d2 only with d1)."""
+    if d1 is None:
+        return poses[None]
+    parts = (poses, d1) if d2 is None else (poses, d1, d2)
+    if any(a.shape != poses.shape for a in parts):
+        parts = np.broadcast_arrays(*parts)
+    return np.stack(parts)
 
 
-def reach_check(geom: Geometry, piv: Pivot) -> None:
-    """Raise :class:`ReachError` for the first pose where some leg's equation has no real root."""
-    disc = leg_discriminant(piv.w.value, geom.direction, geom.length)
+def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> None:
+    """Raise :class:`ReachError` for the first pose where some leg's equation has no real root
+    (``disc``: the leg discriminants when already known)."""
+    if disc is None:
+        disc = leg_discriminant(piv.w.value, geom.direction, geom.length)
     bad = ~(disc >= 0.0)  # NaN poses are out of reach too
-    if not bad.any():
+    if not np.count_nonzero(bad):
         return
     index, leg = (int(v[0]) for v in np.nonzero(bad))
     w = piv.w.value[index, leg]
@@ -161,8 +174,8 @@ def inverse(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
             d2: np.ndarray | None = None) -> tuple[Jet, Pivot]:
     """Joint values (N, nj) mm and their path derivatives; always checks reach."""
     piv = pivot(geom, poses, d1, d2)
-    reach_check(geom, piv)
-    rho = solve_leg(piv.w, geom.direction, geom.length, geom.sigma)
+    rho, disc = solve_leg(piv.w, geom.direction, geom.length, geom.sigma)
+    reach_check(geom, piv, disc)
     n, nj = len(poses), len(geom.joint_names)
     out = []
     for k, x in enumerate(rho):
@@ -316,7 +329,7 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
 
 def _home_leg_vectors(geom: Geometry, home_piv: Pivot) -> np.ndarray:
     """b_k - a_k (K, 3) at the home pose: the reference for the assembly-mode signs."""
-    rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma).value
+    rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma)[0].value
     return (home_piv.w.value - rho[..., None] * geom.direction)[0]
 
 
