@@ -81,36 +81,6 @@ def ry_apply(p: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> np.
     return np.stack([-x * c - z * s, zero, x * s - z * c], -1)
 
 
-def _rx_apply(v: np.ndarray, c: np.ndarray, s: np.ndarray, order: int = 0) -> np.ndarray:
-    """R_x(gamma)·v (order 0) or d/dgamma, d²/dgamma² of it; c, s = cos, sin of gamma."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    if order == 0:
-        return np.stack([np.broadcast_to(x, np.broadcast(y, c).shape), y * c - z * s, y * s + z * c], -1)
-    zero = np.zeros(np.broadcast(y, c).shape)
-    if order == 1:
-        return np.stack([zero, -y * s - z * c, y * c - z * s], -1)
-    return np.stack([zero, -y * c + z * s, -y * s - z * c], -1)
-
-
-def rotated(beta: np.ndarray, gamma: np.ndarray, vectors: np.ndarray, order: int = 0) -> list[np.ndarray]:
-    """R·v and its partial derivatives for body vectors v (K, 3) at angles (N,): each (N, K, 3).
-
-    order 0: [R v]; order 1: [R v, R_β v, R_γ v]; order 2 adds [R_ββ v, R_βγ v, R_γγ v]. Closed-form
-    products (no 3×3 matrices are formed), R = R_y(beta)·R_x(gamma).
-    """
-    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]
-    cg, sg = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
-    w = _rx_apply(vectors[None], cg, sg)
-    out = [ry_apply(w, cb, sb)]
-    if order >= 1:
-        w_g = _rx_apply(vectors[None], cg, sg, 1)
-        out += [ry_apply(w, cb, sb, 1), ry_apply(w_g, cb, sb)]
-    if order >= 2:
-        out += [ry_apply(w, cb, sb, 2), ry_apply(w_g, cb, sb, 1),
-                ry_apply(_rx_apply(vectors[None], cg, sg, 2), cb, sb)]
-    return out
-
-
 def rotate(beta: np.ndarray, gamma: np.ndarray | None, vectors: np.ndarray) -> np.ndarray:
     """R(beta, gamma)·v for fixed body vectors v (M, 3) along a path: (O, N, M, 3).
 

@@ -18,7 +18,7 @@ import numpy as np
 from modpkm_cnc.errors import KinematicsError, ReachError
 
 from . import biglide, orthoglide
-from .legs import Jet, det, dot, leg_discriminant, rotate, rotated, ry_apply, solve_leg
+from .legs import Jet, det, dot, leg_discriminant, rotate, ry_apply, solve_leg
 from .rotation import one_leg_candidates, two_leg_newton
 
 DEG = np.pi / 180.0
@@ -64,18 +64,30 @@ class Geometry:
         return [i for i, a in enumerate(self.axes) if a in "AB"]
 
     @cached_property
+    def home_pivot(self) -> Pivot:
+        """The home pose resolved (one pose): start and branch reference of the forward kinematics."""
+        return pivot(self, self.home[None])
+
+    @cached_property
+    def home_links(self) -> np.ndarray:
+        """b_k - a_k (K, 3) mm at the home pose: the reference for the assembly-mode signs."""
+        return _home_leg_vectors(self, self.home_pivot)
+
+    @cached_property
     def layout(self) -> Layout:
         """Index arrays and constants derived once per geometry (a small batch would rebuild them)."""
         puu = np.flatnonzero(self.leg_puu)
         angles = [self.axes.index(a) for a in "BA" if a in self.axes]
         return Layout(has_z="Z" in self.axes, has_beta="B" in self.axes, has_gamma="A" in self.axes,
                       angle_columns=angles, rotated=np.vstack([_Z, self.attachment[puu]]), puu=puu,
+                      ppa=np.flatnonzero(~self.leg_puu),
                       plane_offset=np.array([[self.plane_z], [0.0], [0.0]]))
 
 
 class Layout(NamedTuple):
-    """Per-geometry constants of :func:`pivot`: which pose columns exist, the body vectors to rotate
-    (tool axis z, then the PUU attachments c_k), the PUU leg indices and the plane offset per order."""
+    """Per-geometry constants of :func:`pivot` and :func:`forward`: which pose columns exist, the body
+    vectors to rotate (tool axis z, then the PUU attachments c_k), the PUU and PPa leg indices and the
+    plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
 
     has_z: bool
     has_beta: bool
@@ -83,6 +95,7 @@ class Layout(NamedTuple):
     angle_columns: list[int]
     rotated: np.ndarray
     puu: np.ndarray
+    ppa: np.ndarray
     plane_offset: np.ndarray
 
 
@@ -276,10 +289,11 @@ def _pick(ok: np.ndarray, score: np.ndarray) -> np.ndarray:
 def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
     """Tip poses (N, naxes) from joints (N, nj). ``seed`` (N, naxes) picks the branch / starts Newton."""
     n = len(q)
+    lay = geom.layout
     rho = q[:, geom.leg_joint]
     sliders = geom.origin + rho[..., None] * geom.direction  # a_k (N, K, 3)
-    trans = np.flatnonzero(~geom.leg_puu)
-    home_piv = pivot(geom, geom.home[None])
+    trans, puu = lay.ppa, lay.puu
+    home_piv = geom.home_pivot
     seed_piv = pivot(geom, seed) if seed is not None else None
 
     centers = sliders[:, trans] - geom.attachment[trans]
@@ -294,15 +308,15 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
         score = np.linalg.norm(cand - seed_piv.base.value[:, None], axis=-1)
     else:
         dims = 2 if geom.translation == "biglide" else 3
-        home_det = det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
+        home_det = det(geom.home_links[trans][:, :dims])
         dets = det(links[..., :dims])
         score = (np.sign(dets) != np.sign(home_det)).astype(float)
-    base = np.take_along_axis(cand, _pick(ok, score)[:, None, None], axis=1)[:, 0]
+    rows = np.arange(n)
+    base = cand[rows, _pick(ok, score)]
 
     beta, gamma = np.zeros(n), np.zeros(n)
-    puu = np.flatnonzero(geom.leg_puu)
     if geom.rotation == "revolute":
-        beta = _revolute(geom, base, sliders, puu, home_piv, seed_piv)
+        beta = _revolute(geom, base, sliders, puu, seed_piv)
     elif geom.rotation == "universal":
         if seed_piv is not None:
             start = np.stack([seed_piv.beta.value, seed_piv.gamma.value], axis=-1)
@@ -310,9 +324,9 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
             start = np.tile([home_piv.beta.value[0], home_piv.gamma.value[0]], (n, 1))
         v = base[:, None, :] - sliders[:, puu]
         beta, gamma = two_leg_newton(v, geom.attachment[puu], geom.length[puu], start).T
-        rc = rotated(beta, gamma, geom.attachment[puu])[0]
+        rc = rotate(beta[None], gamma[None], geom.attachment[puu])[0]
         bad = ~_mode_ok(geom, puu, base[:, None, :] + rc - sliders[:, puu])
-        if bad.any():
+        if np.count_nonzero(bad):
             index = int(np.flatnonzero(bad)[0])
             raise KinematicsError(
                 f"pose {index}: orientation forward kinematics converged to another working mode "
@@ -321,16 +335,24 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
     p = base.copy()
     if geom.serial_joint >= 0:
         p += q[:, geom.serial_joint, None] * geom.serial_direction
-    u = rotated(beta, gamma, _Z)[0][:, 0] if geom.rotation else _Z[0]
+    u = rotate(beta[None], gamma[None], _Z)[0, :, 0] if geom.rotation else _Z[0]
     tip = p - geom.tool_length * u
-    columns = {"X": tip[:, 0], "Y": tip[:, 1], "Z": tip[:, 2], "A": gamma / DEG, "B": beta / DEG}
-    return np.stack([columns[a] for a in geom.axes], axis=-1)
+    out = np.empty((n, len(geom.axes)))
+    out[:, : len(geom.translation_axes)] = tip[:, : len(geom.translation_axes)]
+    for i in geom.rotation_axes:
+        out[:, i] = (gamma if geom.axes[i] == "A" else beta) / DEG
+    return out
 
 
 def _home_leg_vectors(geom: Geometry, home_piv: Pivot) -> np.ndarray:
     """b_k - a_k (K, 3) at the home pose: the reference for the assembly-mode signs."""
     rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma)[0].value
     return (home_piv.w.value - rho[..., None] * geom.direction)[0]
+
+
+def _y_arm(r: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """(y × r)·links over the last axis: the moment arm of a link about the beta axis."""
+    return r[..., 2] * links[..., 0] - r[..., 0] * links[..., 2]
 
 
 def _unassemblable(geom: Geometry, disc: np.ndarray, legs: np.ndarray, what: str) -> None:
@@ -344,7 +366,7 @@ def _unassemblable(geom: Geometry, disc: np.ndarray, legs: np.ndarray, what: str
             bound=0.0)
 
 
-def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.ndarray, home_piv: Pivot,
+def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.ndarray,
               seed_piv: Pivot | None) -> np.ndarray:
     """beta (N,) from the single PUU leg, closed form; the root of the home (or seed) branch."""
     k = int(puu[0])
@@ -358,8 +380,7 @@ def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.nda
     if seed_piv is not None:
         score = np.abs((cand - seed_piv.beta.value[:, None] + np.pi) % (2 * np.pi) - np.pi)
     else:
-        home_r = home_piv.r.value[0, k]
-        home_arm = np.cross(_Y, home_r) @ _home_leg_vectors(geom, home_piv)[k]
-        arms = dot(np.cross(_Y, r), links)
+        home_arm = _y_arm(geom.home_pivot.r.value[0, k], geom.home_links[k])
+        arms = _y_arm(r, links)
         score = (np.sign(arms) != np.sign(home_arm)).astype(float)
-    return np.take_along_axis(cand, _pick(ok, score)[:, None], axis=1)[:, 0]
+    return cand[np.arange(len(cand)), _pick(ok, score)]

@@ -32,21 +32,20 @@ def one_leg_candidates(v: np.ndarray, c: np.ndarray, length: float) -> tuple[np.
 
 
 def _residuals(v: np.ndarray, c: np.ndarray, lengths: np.ndarray, beta: np.ndarray, gamma: np.ndarray):
-    """f_k = (|v_k + R c_k|² - L_k²) / L_k² and its 2×2 Jacobian in (beta, gamma), component-wise (N,)."""
-    cb, sb, cg, sg = np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
-    f, jb, jg = [], [], []
-    for k in range(2):
-        cx, cy, cz = c[k]
-        wy, wz = cy * cg - cz * sg, cy * sg + cz * cg  # R_x(gamma)·c
-        gy, gz = -cy * sg - cz * cg, cy * cg - cz * sg  # d/dgamma of it
-        bx = v[:, k, 0] + cx * cb + wz * sb
-        by = v[:, k, 1] + wy
-        bz = v[:, k, 2] - cx * sb + wz * cb
-        scale = 1.0 / lengths[k] ** 2
-        f.append((bx * bx + by * by + bz * bz) * scale - 1.0)
-        jb.append(2.0 * scale * (bx * (wz * cb - cx * sb) + bz * (-cx * cb - wz * sb)))
-        jg.append(2.0 * scale * (bx * gz * sb + by * gy + bz * gz * cb))
-    return f, jb, jg
+    """f_k = (|v_k + R c_k|² - L_k²) / L_k² and its 2×2 Jacobian in (beta, gamma): three (2, N) arrays,
+    both legs in one array operation each."""
+    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]
+    cg, sg = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
+    cx, cy, cz = c.T
+    wy, wz = cy * cg - cz * sg, cy * sg + cz * cg  # R_x(gamma)·c; its d/dgamma is (0, -wz, wy)
+    bx = v[..., 0] + cx * cb + wz * sb
+    by = v[..., 1] + wy
+    bz = v[..., 2] - cx * sb + wz * cb
+    scale = 1.0 / lengths**2
+    f = (bx * bx + by * by + bz * bz) * scale - 1.0
+    jb = 2.0 * scale * (bx * (wz * cb - cx * sb) + bz * (-cx * cb - wz * sb))
+    jg = 2.0 * scale * (bx * wy * sb - by * wz + bz * wy * cb)
+    return f.T, jb.T, jg.T
 
 
 def two_leg_newton(
@@ -64,22 +63,23 @@ def two_leg_newton(
     for _ in range(max_iter):
         if not len(index):
             return x
-        va = v[index]
-        (f0, f1), (b0, b1), (g0, g1) = _residuals(va, c, lengths, x[index, 0], x[index, 1])
+        every = len(index) == len(x)  # the usual case: no fancy indexing while all poses iterate
+        active = slice(None) if every else index
+        (f0, f1), (b0, b1), (g0, g1) = _residuals(v[active], c, lengths, x[active, 0], x[active, 1])
         det = b0 * g1 - g0 * b1
         with np.errstate(divide="ignore", invalid="ignore"):
             step_b = (g1 * f0 - g0 * f1) / det
             step_g = (b0 * f1 - b1 * f0) / det
         bad = ~(np.isfinite(step_b) & np.isfinite(step_g))
-        if bad.any():
+        if np.count_nonzero(bad):
             first = int(index[np.flatnonzero(bad)[0]])
             raise KinematicsError(
                 f"pose {first}: orientation forward kinematics hit a singular Jacobian "
                 "(rotation legs at a parallel singularity)", index=first, what="rotation legs")
         norm = np.maximum(np.abs(step_b), np.abs(step_g))
         damp = np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
-        x[index, 0] -= damp * step_b
-        x[index, 1] -= damp * step_g
+        x[active, 0] -= damp * step_b
+        x[active, 1] -= damp * step_g
         index = index[norm >= tol]  # the step just taken was tiny: quadratic convergence makes x exact
     if len(index):
         first = int(index[0])
