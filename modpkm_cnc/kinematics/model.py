@@ -77,17 +77,19 @@ class Geometry:
     def layout(self) -> Layout:
         """Index arrays and constants derived once per geometry (a small batch would rebuild them)."""
         puu = np.flatnonzero(self.leg_puu)
+        scale = np.ones(len(self.joint_names))
+        scale[self.leg_joint] = self.length * np.where(self.leg_puu, self.lever_arm, 1.0)
         angles = [self.axes.index(a) for a in "BA" if a in self.axes]
         return Layout(has_z="Z" in self.axes, has_beta="B" in self.axes, has_gamma="A" in self.axes,
                       angle_columns=angles, rotated=np.vstack([_Z, self.attachment[puu]]), puu=puu,
-                      ppa=np.flatnonzero(~self.leg_puu),
+                      ppa=np.flatnonzero(~self.leg_puu), row_scale=scale,
                       plane_offset=np.array([[self.plane_z], [0.0], [0.0]]))
 
 
 class Layout(NamedTuple):
     """Per-geometry constants of :func:`pivot` and :func:`forward`: which pose columns exist, the body
-    vectors to rotate (tool axis z, then the PUU attachments c_k), the PUU and PPa leg indices and the
-    plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
+    vectors to rotate (tool axis z, then the PUU attachments c_k), the PUU and PPa leg indices, the row
+    scale of :func:`normalised_rows` and the plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
 
     has_z: bool
     has_beta: bool
@@ -96,6 +98,7 @@ class Layout(NamedTuple):
     rotated: np.ndarray
     puu: np.ndarray
     ppa: np.ndarray
+    row_scale: np.ndarray
     plane_offset: np.ndarray
 
 
@@ -209,10 +212,22 @@ def leg_vectors(geom: Geometry, piv: Pivot, q: np.ndarray) -> np.ndarray:
     return piv.w.value - rho[..., None] * geom.direction
 
 
-def _omega_directions(beta: np.ndarray) -> dict[str, np.ndarray]:
-    """Unit angular velocities per unit rate: B -> y, A -> R_y(beta)·x (exact, not the paper's i)."""
-    gam = np.stack([np.cos(beta), np.zeros_like(beta), -np.sin(beta)], axis=-1)
-    return {"B": np.broadcast_to(_Y, gam.shape), "A": gam}
+def _omega_cross(geom: Geometry, beta: np.ndarray, v: np.ndarray) -> list[tuple[int, tuple]]:
+    """(column, components of omega × v) per angle axis of the machine, with the unit angular
+    velocities per unit rate B -> y and A -> R_y(beta)·x = (cos beta, 0, -sin beta) (exact, not the
+    paper's i); ``v`` (N, ..., 3), ``beta`` (N,) broadcast on v[..., 0]. Closed form (np.cross is slow
+    on small batches); a zero component is the float 0.0."""
+    out = []
+    col = geom.axis("B")
+    if col is not None:
+        out.append((col, (v[..., 2], 0.0, -v[..., 0])))
+    col = geom.axis("A")
+    if col is not None:
+        cb, sb = np.cos(beta), np.sin(beta)
+        if v.ndim == 3:
+            cb, sb = cb[:, None], sb[:, None]
+        out.append((col, (sb * v[..., 1], -sb * v[..., 0] - cb * v[..., 2], cb * v[..., 1])))
+    return out
 
 
 def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,6 +238,7 @@ def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.
     share from the other legs through Pi = I - s nᵀ/(n·s).
     """
     n, nj, na = len(q), len(geom.joint_names), len(geom.axes)
+    lay = geom.layout
     ba = leg_vectors(geom, piv, q)
     a_mat = np.zeros((n, nj, na))
     b_mat = np.zeros((n, nj, nj))
@@ -233,14 +249,13 @@ def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.
         ba_t[..., 2] -= dot(ba, s) / s[2]
         a_mat[:, geom.serial_joint, geom.axis("Z")] = 1.0
         b_mat[:, geom.serial_joint, geom.serial_joint] = s[2]
-    cols = geom.translation_axes
     rows = geom.leg_joint
-    a_mat[:, rows[:, None], np.array(cols)[None, :]] = ba_t[..., : len(cols)]
-    puu = geom.leg_puu
-    for letter, omega in _omega_directions(piv.beta.value).items():
-        col = geom.axis(letter)
-        if col is not None and puu.any():
-            a_mat[:, rows[puu], col] = dot(ba[:, puu], np.cross(omega[:, None, :], piv.r.value[:, puu]))
+    ncols = len(geom.translation_axes)  # X Y (Z) come first in the axis order
+    a_mat[:, rows, :ncols] = ba_t[..., :ncols]
+    if lay.puu.size:
+        arm = ba[:, lay.puu]
+        for col, (cx, cy, cz) in _omega_cross(geom, piv.beta.value, piv.r.value[:, lay.puu]):
+            a_mat[:, rows[lay.puu], col] = arm[..., 0] * cx + arm[..., 1] * cy + arm[..., 2] * cz
     b_mat[:, rows, rows] = dot(ba, geom.direction)
     return a_mat, b_mat
 
@@ -253,21 +268,18 @@ def jacobian_pivot(a_mat: np.ndarray, b_mat: np.ndarray) -> np.ndarray:
 def tip_transform(geom: Geometry, piv: Pivot) -> np.ndarray:
     """T (N, naxes, naxes) with xdot_tip = T·xdot_P: tdot = Pdot + omega × (t - P) = Pdot - l·omega × u."""
     n, na = len(piv.u.value), len(geom.axes)
-    t_mat = np.broadcast_to(np.eye(na), (n, na, na)).copy()
-    cols = geom.translation_axes
-    for letter, omega in _omega_directions(piv.beta.value).items():
-        col = geom.axis(letter)
-        if col is not None:
-            lever = -geom.tool_length * np.cross(omega, piv.u.value)
-            t_mat[:, cols, col] = lever[:, : len(cols)]
+    t_mat = np.zeros((n, na, na))
+    t_mat.reshape(n, na * na)[:, :: na + 1] = 1.0
+    ncols = len(geom.translation_axes)
+    for col, parts in _omega_cross(geom, piv.beta.value, piv.u.value):
+        for row in range(ncols):
+            t_mat[:, row, col] = -geom.tool_length * parts[row]
     return t_mat
 
 
 def normalised_rows(geom: Geometry, a_mat: np.ndarray) -> np.ndarray:
     """A with each leg row divided by L_k (PPa) or L_k·h (PUU): dimensionless parallel margin."""
-    scale = np.ones(len(geom.joint_names))
-    scale[geom.leg_joint] = geom.length * np.where(geom.leg_puu, geom.lever_arm, 1.0)
-    return a_mat / scale[None, :, None]
+    return a_mat / geom.layout.row_scale[None, :, None]
 
 
 # ---------------------------------------------------------------------------------------------------
