@@ -1,6 +1,8 @@
-"""Throughput of the vectorised kinematics against a straightforward per-pose Python implementation.
+"""Throughput of the vectorised kinematics against a straightforward per-pose Python implementation,
+and the per-call cost of small batches.
 
     python benchmarks/kinematics.py [--n 1000000] [--n-plain 20000] [--repeats 3]
+    python benchmarks/kinematics.py --small [--against main] [--rounds 3]
 
 For every catalog machine: inverse (``Machine.inverse``, strokes checked) and forward (``Machine.forward``,
 home branch, Newton from home for the two-rotation module) on ``--n`` random poses of the declared
@@ -8,22 +10,33 @@ workspace, median of ``--repeats`` runs; the per-pose reference below (plain ``m
 same formulas) runs on ``--n-plain`` poses and is scaled. Times are CPU time of this process
 (``time.process_time``: the 2-core machine is shared, wall time would mostly measure the neighbours).
 Prints a markdown table; the two implementations are also checked against each other.
+
+``--small`` measures calls/s of every ``Machine`` kinematics call on batches of 1, 10 and 100 poses (the
+planner's many short runs pay the fixed cost of a call). With ``--against REV`` the same measurement
+also runs on the package as of git revision REV (extracted to a temporary folder), each in its own
+process, the two alternated for ``--rounds`` rounds; the table gives the medians and their ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
+import json
 import math
+import os
 import statistics
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from modpkm_cnc.kinematics import list_machines, load_machine  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+SMALL_SIZES = (1, 10, 100)
+SMALL_CALLS = ("inverse", "inverse_derivatives", "forward", "jacobian", "conditioning", "check")
 
 # ---------------------------------------------------------------------------------------------------
 # Per-pose reference: the same model in plain Python, one pose at a time.
@@ -192,13 +205,116 @@ def _median_time(fn, repeats):
     return statistics.median(times)
 
 
+def _small_calls(m, n: int) -> dict:
+    """The timed calls on n poses of the central half of the workspace (where ``check`` passes)."""
+    rng = np.random.default_rng(n)
+    mid, half = (m.workspace_lo + m.workspace_hi) / 2, (m.workspace_hi - m.workspace_lo) / 4
+    poses = mid + half * rng.uniform(-1.0, 1.0, size=(n, len(m.axes)))
+    d1, d2 = rng.normal(size=poses.shape), rng.normal(size=poses.shape)
+    q = m.inverse(poses)
+    return {"inverse": lambda: m.inverse(poses),
+            "inverse_derivatives": lambda: m.inverse_derivatives(poses, d1, d2, check=False),
+            "forward": lambda: m.forward(q), "jacobian": lambda: m.jacobian(poses),
+            "conditioning": lambda: m.conditioning(poses), "check": lambda: m.check(poses)}
+
+
+def _calls_per_second(fn, seconds: float) -> float:
+    """Median rate of 5 CPU-timed batches of about seconds / 5 each."""
+    fn()
+    batch, t0 = 1, time.process_time()
+    while time.process_time() - t0 < seconds / 20:
+        fn()
+        batch += 1
+    rates = []
+    for _ in range(5):
+        t0 = time.process_time()
+        for _ in range(batch):
+            fn()
+        rates.append(batch / max(time.process_time() - t0, 1e-9))
+    return statistics.median(rates)
+
+
+def small_rates(machines, seconds: float) -> dict:
+    """{"machine/call/n": calls per second} for the package found first on sys.path."""
+    from modpkm_cnc.kinematics import list_machines, load_machine
+
+    out = {}
+    for name in machines or list_machines():
+        m = load_machine(name)
+        for n in SMALL_SIZES:
+            for call, fn in _small_calls(m, n).items():
+                out[f"{name}/{call}/{n}"] = _calls_per_second(fn, seconds)
+    return out
+
+
+def _tree_of(rev: str, folder: str) -> str:
+    """The package and catalog as of git revision ``rev``, extracted under ``folder``."""
+    data = subprocess.run(["git", "-C", str(ROOT), "archive", "--format=tar", rev, "modpkm_cnc", "machines"],
+                          check=True, capture_output=True).stdout
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(folder, filter="data")
+    return folder
+
+
+def _rates_in(tree: Path, args) -> dict:
+    env = dict(os.environ, MODPKM_MACHINES=str(Path(tree) / "machines"))
+    cmd = [sys.executable, __file__, "--small-json", "--tree", str(tree), "--seconds", str(args.seconds),
+           "--machines", *(args.machines or [])]
+    return json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout)
+
+
+def small_table(args) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"after": ROOT}
+        if args.against:
+            trees = {"before": Path(_tree_of(args.against, tmp)), "after": ROOT}
+        runs = {label: [] for label in trees}
+        for _ in range(args.rounds):  # alternated, so that a busy neighbour hits both alike
+            for label, tree in trees.items():
+                runs[label].append(_rates_in(tree, args))
+                print(f"{label}: round {len(runs[label])} done", file=sys.stderr, flush=True)
+    med = {label: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for label, rs in runs.items()}
+    keys = list(med["after"])
+    what = f"before = {args.against}, after = working tree" if args.against else "working tree"
+    print(f"Small batches: calls/s ({what}; median of {args.rounds} alternated runs, CPU time)\n")
+    head = " | ".join(f"n={n} before | n={n} after | x" if args.against else f"n={n}" for n in SMALL_SIZES)
+    cells = 3 if args.against else 1
+    print(f"| machine | call | {head} |")
+    print("|---|---|" + "---|" * cells * len(SMALL_SIZES))
+    for key in dict.fromkeys(k.rsplit("/", 1)[0] for k in keys):
+        row = []
+        for n in SMALL_SIZES:
+            after = med["after"][f"{key}/{n}"]
+            if args.against:
+                before = med["before"][f"{key}/{n}"]
+                row += [f"{before:,.0f}", f"{after:,.0f}", f"{after / before:.1f}x"]
+            else:
+                row.append(f"{after:,.0f}")
+        print(f"| {' | '.join(key.split('/'))} | {' | '.join(row)} |")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=1_000_000)
     ap.add_argument("--n-plain", type=int, default=20_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--machines", nargs="*", default=None)
+    ap.add_argument("--small", action="store_true", help="calls/s on batches of 1, 10, 100 poses")
+    ap.add_argument("--against", default=None, help="with --small: also time the package at this git rev")
+    ap.add_argument("--rounds", type=int, default=3, help="with --small: alternated runs per tree")
+    ap.add_argument("--seconds", type=float, default=0.1, help="with --small: CPU seconds per measurement")
+    ap.add_argument("--small-json", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--tree", default=str(ROOT), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    sys.path.insert(0, args.tree)
+    if args.small_json:
+        print(json.dumps(small_rates(args.machines, args.seconds)))
+        return 0
+    if args.small:
+        return small_table(args)
+    from modpkm_cnc.kinematics import list_machines, load_machine
+
     rows = []
     for name in args.machines or list_machines():
         m = load_machine(name)
