@@ -25,8 +25,10 @@ class Jet(NamedTuple):
 
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Dot product over the last axis (of length 3), broadcasting like ``*``."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+    """Dot product over the last axis (of length 3), broadcasting like ``*``; summed in the order
+    x + y + z (a reduction or einsum may sum otherwise)."""
+    ab = a * b
+    return ab[..., 0] + ab[..., 1] + ab[..., 2]
 
 
 def det(m: np.ndarray) -> np.ndarray:
@@ -44,29 +46,29 @@ def leg_discriminant(w: np.ndarray, e: np.ndarray, length: np.ndarray) -> np.nda
     return length**2 - dot(w, w) + g * g
 
 
-def solve_leg(w: Jet, e: np.ndarray, length: np.ndarray, sigma: np.ndarray) -> tuple[Jet, np.ndarray]:
-    """Joint value rho (and its path derivatives) of legs with ``w = b - o``: (N, K, 3) -> (N, K), and
-    the discriminants L² - |w|² + (e·w)² (N, K) mm² for the caller's reach check.
+def solve_leg(w: np.ndarray, e: np.ndarray, length: np.ndarray, sigma: np.ndarray) -> tuple[Jet, np.ndarray]:
+    """Joint value rho (and its path derivatives) of legs with ``w = b - o``: (O, N, K, 3) -> (N, K)
+    each, ``w`` stacking the value and its derivatives along the path (O = 1, 2 or 3); also the
+    discriminants L² - |w|² + (e·w)² (N, K) mm² for the caller's reach check.
 
     The discriminant is clipped at 0 so that a grazing pose gives the serial-singular value instead of
     NaN; an unreachable pose gives a value the caller must reject.
     """
-    g = dot(w.value, e)
-    disc = length**2 - dot(w.value, w.value) + g * g
+    g = dot(w, e)  # e·w and its derivatives
+    ww = dot(w[0], w)  # w·w, w·w', w·w''
+    disc = length**2 - ww[0] + g[0] * g[0]
     root = np.sqrt(np.maximum(disc, 0.0))
-    rho = g + sigma * root
-    if w.d1 is None:
+    rho = g[0] + sigma * root
+    if len(w) == 1:
         return Jet(rho), disc
-    g1 = dot(w.d1, e)
-    disc1 = -2.0 * dot(w.value, w.d1) + 2.0 * g * g1
+    disc1 = -2.0 * ww[1] + 2.0 * g[0] * g[1]
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_root = 1.0 / root
-        rho1 = g1 + sigma * 0.5 * disc1 * inv_root
-        if w.d2 is None:
+        rho1 = g[1] + sigma * 0.5 * disc1 * inv_root
+        if len(w) == 2:
             return Jet(rho, rho1), disc
-        g2 = dot(w.d2, e)
-        disc2 = -2.0 * (dot(w.d1, w.d1) + dot(w.value, w.d2)) + 2.0 * (g1 * g1 + g * g2)
-        rho2 = g2 + sigma * (0.5 * disc2 * inv_root - 0.25 * disc1 * disc1 * inv_root**3)
+        disc2 = -2.0 * (dot(w[1], w[1]) + ww[2]) + 2.0 * (g[1] * g[1] + g[0] * g[2])
+        rho2 = g[2] + sigma * (0.5 * disc2 * inv_root - 0.25 * disc1 * disc1 * inv_root**3)
     return Jet(rho, rho1, rho2), disc
 
 

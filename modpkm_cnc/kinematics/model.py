@@ -118,7 +118,13 @@ class Pivot(NamedTuple):
 
 def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
           d2: np.ndarray | None = None) -> Pivot:
-    """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg.
+    """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg."""
+    return _pivot(geom, poses, d1, d2)[0]
+
+
+def _pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None,
+           d2: np.ndarray | None) -> tuple[Pivot, np.ndarray]:
+    """:func:`pivot` and w stacked (O, N, K, 3) for :func:`legs.solve_leg`.
 
     The orders are stacked on a leading axis (value, d/ds, d²/ds²) so that every linear step is one
     array operation whatever the order; only the rotation is expanded by hand (see ``legs.rotate``).
@@ -154,7 +160,14 @@ def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
         r[:, :, lay.puu] = rot[:, :, 1:]
     w = base[:, :, None, :] + r
     w[0] -= geom.origin
-    return Pivot(*(Jet(*a) for a in (p, base, r, w, u, beta, gamma)), None if rho_s is None else Jet(*rho_s))
+    jets = (_jet(a) for a in (p, base, r, w, u, beta, gamma))
+    return Pivot(*jets, None if rho_s is None else _jet(rho_s)), w
+
+
+def _jet(stacked: np.ndarray) -> Jet:
+    """The Jet of views into an (O, ...) stack (indexing is cheaper than unpacking an array)."""
+    order = len(stacked)
+    return Jet(stacked[0], stacked[1] if order > 1 else None, stacked[2] if order > 2 else None)
 
 
 def _stack(poses: np.ndarray, d1: np.ndarray | None, d2: np.ndarray | None) -> np.ndarray:
@@ -189,8 +202,8 @@ def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> N
 def inverse(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
             d2: np.ndarray | None = None) -> tuple[Jet, Pivot]:
     """Joint values (N, nj) mm and their path derivatives; always checks reach."""
-    piv = pivot(geom, poses, d1, d2)
-    rho, disc = solve_leg(piv.w, geom.direction, geom.length, geom.sigma)
+    piv, w = _pivot(geom, poses, d1, d2)
+    rho, disc = solve_leg(w, geom.direction, geom.length, geom.sigma)
     reach_check(geom, piv, disc)
     n, nj = len(poses), len(geom.joint_names)
     out = []
@@ -358,7 +371,7 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
 
 def _home_leg_vectors(geom: Geometry, home_piv: Pivot) -> np.ndarray:
     """b_k - a_k (K, 3) at the home pose: the reference for the assembly-mode signs."""
-    rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma)[0].value
+    rho = solve_leg(home_piv.w.value[None], geom.direction, geom.length, geom.sigma)[0].value
     return (home_piv.w.value - rho[..., None] * geom.direction)[0]
 
 
