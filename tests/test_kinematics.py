@@ -385,6 +385,56 @@ def test_tool_length_enters_tip_jacobian():
     assert m.with_tool_length(0.0).jacobian(pose, at="tip")[0] == pytest.approx(jp)
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_batches_are_pose_by_pose(name):
+    # Small batches take the same vectorised path as large ones: every row is the single-pose answer.
+    m = MACHINES[name]
+    poses = random_poses(m, 7, seed=11, shrink=0.8)
+    rng = np.random.default_rng(12)
+    d1, d2 = rng.normal(size=poses.shape), rng.normal(size=poses.shape)
+    q, dq, ddq = m.inverse_derivatives(poses, d1, d2)
+    seeds = np.roll(poses, 1, axis=0)
+    batch = (q, dq, ddq, m.forward(q), m.forward(q, seed=seeds), m.jacobian(poses), m.conditioning(poses).psi)
+    for i, pose in enumerate(poses):
+        one = m.inverse_derivatives(pose, d1[i], d2[i])
+        single = (*one, m.forward(one[0]), m.forward(one[0], seed=seeds[i]), m.jacobian(pose),
+                  m.conditioning(pose).psi)
+        for got, want in zip(single, batch, strict=True):
+            np.testing.assert_array_equal(got[0], want[i])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_empty_batch(name):
+    m = MACHINES[name]
+    none = np.zeros((0, len(m.axes)))
+    assert m.inverse(none).shape == (0, len(m.joint_names))
+    assert [a.shape for a in m.inverse_derivatives(none, none, none)] == [(0, len(m.joint_names))] * 3
+    assert m.forward(np.zeros((0, len(m.joint_names)))).shape == (0, len(m.axes))
+    assert m.jacobian(none).shape == (0, len(m.axes), len(m.joint_names))
+    m.check(none)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_with_tool_length_is_a_fresh_machine(name):
+    # Per-geometry constants are derived once and kept: a machine made from a used one with another tool
+    # length must agree with one made from an unused copy, and going back must give the original.
+    m = load_machine(name)
+    poses = random_poses(m, 9, seed=13, shrink=0.5)
+    q = m.inverse(poses)
+    jac = m.jacobian(poses)
+    np.testing.assert_array_equal(m.forward(q), m.forward(q))  # fill whatever the first calls derive
+    changed, fresh = m.with_tool_length(120.0), load_machine(name).with_tool_length(120.0)
+    q_changed = changed.inverse(poses)
+    np.testing.assert_array_equal(q_changed, fresh.inverse(poses))
+    np.testing.assert_array_equal(changed.forward(q_changed), fresh.forward(q_changed))
+    np.testing.assert_array_equal(changed.jacobian(poses), fresh.jacobian(poses))
+    assert np.abs(changed.forward(q_changed, check=False) - poses).max() < 1e-9
+    back = changed.with_tool_length(m.tool_length)
+    np.testing.assert_array_equal(back.inverse(poses), q)
+    np.testing.assert_array_equal(back.forward(q), m.forward(q))
+    np.testing.assert_array_equal(back.jacobian(poses), jac)
+
+
 def test_wrong_shape_is_rejected():
     with pytest.raises(ValueError, match="shape"):
         MACHINES["biglide2"].inverse(np.zeros((3, 3)))
