@@ -34,18 +34,18 @@ def one_leg_candidates(v: np.ndarray, c: np.ndarray, length: float) -> tuple[np.
 def _residuals(v: np.ndarray, c: np.ndarray, lengths: np.ndarray, beta: np.ndarray, gamma: np.ndarray):
     """f_k = (|v_k + R c_k|² - L_k²) / L_k² and its 2×2 Jacobian in (beta, gamma): three (2, N) arrays,
     both legs in one array operation each."""
-    cb, sb = np.cos(beta)[:, None], np.sin(beta)[:, None]
-    cg, sg = np.cos(gamma)[:, None], np.sin(gamma)[:, None]
-    cx, cy, cz = c.T
+    cb, sb, cg, sg = np.cos(beta), np.sin(beta), np.cos(gamma), np.sin(gamma)
+    cx, cy, cz = c.T[..., None]  # (2, 1): the arrays below are (2, N), one contiguous row per leg
+    vx, vy, vz = v.T
     wy, wz = cy * cg - cz * sg, cy * sg + cz * cg  # R_x(gamma)·c; its d/dgamma is (0, -wz, wy)
-    bx = v[..., 0] + cx * cb + wz * sb
-    by = v[..., 1] + wy
-    bz = v[..., 2] - cx * sb + wz * cb
-    scale = 1.0 / lengths**2
+    bx = vx + cx * cb + wz * sb
+    by = vy + wy
+    bz = vz - cx * sb + wz * cb
+    scale = 1.0 / lengths[:, None] ** 2
     f = (bx * bx + by * by + bz * bz) * scale - 1.0
     jb = 2.0 * scale * (bx * (wz * cb - cx * sb) + bz * (-cx * cb - wz * sb))
     jg = 2.0 * scale * (bx * wy * sb - by * wz + bz * wy * cb)
-    return f.T, jb.T, jg.T
+    return f, jb, jg
 
 
 def two_leg_newton(
