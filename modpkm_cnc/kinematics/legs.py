@@ -35,8 +35,11 @@ def det(m: np.ndarray) -> np.ndarray:
     """Determinants of stacked 2×2 or 3×3 matrices (..., n, n), in closed form (LAPACK is slow here)."""
     if m.shape[-1] == 2:
         return m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
-    if m.shape[-1] == 3:
-        return dot(m[..., 0, :], np.cross(m[..., 1, :], m[..., 2, :]))
+    if m.shape[-1] == 3:  # row 0 · (row 1 × row 2), the cross product as np.cross forms it
+        r, a, b = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+        return (r[..., 0] * (a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1])
+                + r[..., 1] * (a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2])
+                + r[..., 2] * (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]))
     return np.linalg.det(m)
 
 
