@@ -64,14 +64,14 @@ def solve_leg(w: np.ndarray, e: np.ndarray, length: np.ndarray, sigma: np.ndarra
     rho = g[0] + sigma * root
     if len(w) == 1:
         return Jet(rho), disc
-    disc1 = -2.0 * ww[1] + 2.0 * g[0] * g[1]
+    half1 = g[0] * g[1] - ww[1]  # disc' / 2
     with np.errstate(divide="ignore", invalid="ignore"):
         inv_root = 1.0 / root
-        rho1 = g[1] + sigma * 0.5 * disc1 * inv_root
+        rho1 = g[1] + sigma * half1 * inv_root
         if len(w) == 2:
             return Jet(rho, rho1), disc
-        disc2 = -2.0 * (dot(w[1], w[1]) + ww[2]) + 2.0 * (g[1] * g[1] + g[0] * g[2])
-        rho2 = g[2] + sigma * (0.5 * disc2 * inv_root - 0.25 * disc1 * disc1 * inv_root**3)
+        half2 = (g[1] * g[1] + g[0] * g[2]) - (dot(w[1], w[1]) + ww[2])  # disc'' / 2
+        rho2 = g[2] + sigma * (half2 * inv_root - half1 * half1 * inv_root**3)
     return Jet(rho, rho1, rho2), disc
 
 

@@ -171,13 +171,14 @@ def _jet(stacked: np.ndarray) -> Jet:
 
 
 def _stack(poses: np.ndarray, d1: np.ndarray | None, d2: np.ndarray | None) -> np.ndarray:
-    """(O, N, naxes): the poses and the derivatives given (d2 only with d1)."""
+    """(O, N, naxes): the poses and the derivatives given (d2 only with d1), broadcast to the poses."""
     if d1 is None:
         return poses[None]
-    parts = (poses, d1) if d2 is None else (poses, d1, d2)
-    if any(a.shape != poses.shape for a in parts):
-        parts = np.broadcast_arrays(*parts)
-    return np.stack(parts)
+    x = np.empty((2 if d2 is None else 3, *poses.shape))
+    x[0], x[1] = poses, d1
+    if d2 is not None:
+        x[2] = d2
+    return x
 
 
 def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> None:
