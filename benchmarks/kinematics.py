@@ -327,8 +327,9 @@ def main() -> int:
         few_x, few_q = poses[: args.n_plain].tolist(), q[: args.n_plain].tolist()
         t_ik_p = _median_time(lambda p=plain, xs=few_x: [p.inverse(x) for x in xs], args.repeats)
         t_fk_p = _median_time(lambda p=plain, qs=few_q: [p.forward(x) for x in qs], args.repeats)
-        agree_q = np.abs(np.array([plain.inverse(x) for x in few_x[:2000]]) - q[:2000]).max()
-        agree_x = np.abs(np.array([plain.forward(x) for x in few_q[:2000]]) - poses[:2000]).max()
+        k = min(2000, args.n_plain)
+        agree_q = np.abs(np.array([plain.inverse(x) for x in few_x[:k]]) - q[:k]).max()
+        agree_x = np.abs(np.array([plain.forward(x) for x in few_q[:k]]) - poses[:k]).max()
         if max(agree_q, agree_x) > 1e-6:
             raise SystemExit(f"{name}: per-pose reference disagrees ({agree_q:.3g}, {agree_x:.3g})")
         ik, fk = args.n / t_ik, args.n / t_fk
