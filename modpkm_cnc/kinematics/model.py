@@ -10,6 +10,7 @@ Inside this module angles are radians and matrix columns follow the axis order w
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import NamedTuple
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from modpkm_cnc.errors import KinematicsError, ReachError
 
 from . import biglide, orthoglide
-from .legs import Jet, det, dot, leg_discriminant, rotate, rotated, ry_apply, solve_leg
+from .legs import Jet, det, dot, leg_discriminant, rotate, ry_apply, solve_leg
 from .rotation import one_leg_candidates, two_leg_newton
 
 DEG = np.pi / 180.0
@@ -54,13 +55,51 @@ class Geometry:
     def axis(self, letter: str) -> int | None:
         return self.axes.index(letter) if letter in self.axes else None
 
-    @property
+    @cached_property
     def translation_axes(self) -> list[int]:
         return [i for i, a in enumerate(self.axes) if a in "XYZ"]
 
-    @property
+    @cached_property
     def rotation_axes(self) -> list[int]:
         return [i for i, a in enumerate(self.axes) if a in "AB"]
+
+    @cached_property
+    def home_pivot(self) -> Pivot:
+        """The home pose resolved (one pose): start and branch reference of the forward kinematics."""
+        return pivot(self, self.home[None])
+
+    @cached_property
+    def home_links(self) -> np.ndarray:
+        """b_k - a_k (K, 3) mm at the home pose: the reference for the assembly-mode signs."""
+        return _home_leg_vectors(self, self.home_pivot)
+
+    @cached_property
+    def layout(self) -> Layout:
+        """Index arrays and constants derived once per geometry (a small batch would rebuild them)."""
+        puu = np.flatnonzero(self.leg_puu)
+        scale = np.ones(len(self.joint_names))
+        scale[self.leg_joint] = self.length * np.where(self.leg_puu, self.lever_arm, 1.0)
+        angles = [self.axes.index(a) for a in "BA" if a in self.axes]
+        return Layout(has_z="Z" in self.axes, has_beta="B" in self.axes, has_gamma="A" in self.axes,
+                      angle_columns=angles, rotated=np.vstack([_Z, self.attachment[puu]]), puu=puu,
+                      ppa=np.flatnonzero(~self.leg_puu), row_scale=scale,
+                      plane_offset=np.array([[self.plane_z], [0.0], [0.0]]))
+
+
+class Layout(NamedTuple):
+    """Per-geometry constants of :func:`pivot` and :func:`forward`: which pose columns exist, the body
+    vectors to rotate (tool axis z, then the PUU attachments c_k), the PUU and PPa leg indices, the row
+    scale of :func:`normalised_rows` and the plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
+
+    has_z: bool
+    has_beta: bool
+    has_gamma: bool
+    angle_columns: list[int]
+    rotated: np.ndarray
+    puu: np.ndarray
+    ppa: np.ndarray
+    row_scale: np.ndarray
+    plane_offset: np.ndarray
 
 
 class Pivot(NamedTuple):
@@ -77,74 +116,78 @@ class Pivot(NamedTuple):
     rho_s: Jet | None
 
 
-def _column(geom: Geometry, arrays: tuple, letter: str, scale: float) -> Jet:
-    i = geom.axis(letter)
-    n = len(arrays[0])
-    if i is None:
-        zero = np.zeros(n)
-        return Jet(zero, None if arrays[1] is None else zero, None if arrays[2] is None else zero)
-    return Jet(*(None if a is None else a[:, i] * scale for a in arrays))
-
-
-def _add(a: Jet, b: Jet, scale: float = 1.0) -> Jet:
-    return Jet(*(None if x is None else x + scale * y for x, y in zip(a, b, strict=True)))
-
-
 def pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
           d2: np.ndarray | None = None) -> Pivot:
     """Resolve tip poses (N, naxes) and optional path derivatives into the points of every leg."""
-    arrays = (poses, d1, d2)
-    beta, gamma = _column(geom, arrays, "B", DEG), _column(geom, arrays, "A", DEG)
-    xyz = [_column(geom, arrays, c, 1.0) for c in "XYZ"]
-    t = Jet(*(None if a is None else np.stack([c[k] for c in xyz], axis=-1) for k, a in enumerate(arrays)))
+    return _pivot(geom, poses, d1, d2)[0]
+
+
+def _pivot(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None,
+           d2: np.ndarray | None) -> tuple[Pivot, np.ndarray]:
+    """:func:`pivot` and w stacked (O, N, K, 3) for :func:`legs.solve_leg`.
+
+    The orders are stacked on a leading axis (value, d/ds, d²/ds²) so that every linear step is one
+    array operation whatever the order; only the rotation is expanded by hand (see ``legs.rotate``).
+    """
+    x = _stack(poses, d1, d2)
+    order, n = x.shape[:2]
+    lay = geom.layout
+    angles = x[..., lay.angle_columns] * DEG if lay.angle_columns else np.zeros((order, n, 0))
+    beta = angles[..., 0] if lay.has_beta else np.zeros((order, n))
+    gamma = angles[..., -1] if lay.has_gamma else np.zeros((order, n))
+    p = np.empty((order, n, 3))
+    p[..., :2] = x[..., :2]
+    p[..., 2] = x[..., 2] if lay.has_z else 0.0
     if geom.rotation:
-        u = rotate(beta, gamma, _Z)
-        u = Jet(*(None if x is None else x[:, 0] for x in u))
+        rot = rotate(beta, gamma if lay.has_gamma else None, lay.rotated)
+        u = rot[:, :, 0]
+        p += geom.tool_length * u
     else:
-        ones = np.broadcast_to(_Z, t.value.shape)
-        zero = np.zeros_like(t.value)
-        u = Jet(ones, None if d1 is None else zero, None if d2 is None else zero)
-    p = _add(t, u, geom.tool_length)
-    if geom.axis("Z") is None:  # planar module without a serial axis: P stays in its plane
-        p = Jet(*(None if x is None else x.copy() for x in p))
-        p.value[:, 2] = geom.plane_z
-        for x in p[1:]:
-            if x is not None:
-                x[:, 2] = 0.0
+        u = np.zeros((order, n, 3))
+        u[0, :, 2] = 1.0
+        p[0, :, 2] += geom.tool_length
+    if not lay.has_z:  # planar module without a serial axis: P stays in its plane
+        p[..., 2] = lay.plane_offset[:order]
     rho_s = None
     base = p
     if geom.serial_joint >= 0:
         s = geom.serial_direction
-        rho_s = Jet(*(None if x is None else (x[:, 2] - (geom.plane_z if k == 0 else 0.0)) / s[2]
-                      for k, x in enumerate(p)))
-        base = Jet(*(None if x is None else x - y[:, None] * s for x, y in zip(p, rho_s, strict=True)))
-    r = _body_vectors(geom, beta, gamma, len(poses), d1 is not None, d2 is not None)
-    w = Jet(*(None if x is None else x[:, None, :] + y - (geom.origin if k == 0 else 0.0)
-              for k, (x, y) in enumerate(zip(base, r, strict=True))))
-    return Pivot(p, base, r, w, u, beta, gamma, rho_s)
+        rho_s = (p[..., 2] - lay.plane_offset[:order]) / s[2]
+        base = p - rho_s[..., None] * s
+    r = np.zeros((order, n, len(geom.leg_joint), 3))
+    r[0] = geom.attachment
+    if lay.puu.size:
+        r[:, :, lay.puu] = rot[:, :, 1:]
+    w = base[:, :, None, :] + r
+    w[0] -= geom.origin
+    jets = (_jet(a) for a in (p, base, r, w, u, beta, gamma))
+    return Pivot(*jets, None if rho_s is None else _jet(rho_s)), w
 
 
-def _body_vectors(geom: Geometry, beta: Jet, gamma: Jet, n: int, first: bool, second: bool) -> Jet:
-    """r_k = b_k - P_base: d_k for PPa legs, R·c_k for PUU legs, (N, K, 3)."""
-    k = len(geom.leg_joint)
-    val = np.broadcast_to(geom.attachment, (n, k, 3)).copy()
-    d1 = np.zeros((n, k, 3)) if first else None
-    d2 = np.zeros((n, k, 3)) if second else None
-    if geom.leg_puu.any():
-        rot = rotate(beta, gamma, geom.attachment[geom.leg_puu])
-        val[:, geom.leg_puu] = rot.value
-        if first:
-            d1[:, geom.leg_puu] = rot.d1
-        if second:
-            d2[:, geom.leg_puu] = rot.d2
-    return Jet(val, d1, d2)
+def _jet(stacked: np.ndarray) -> Jet:
+    """The Jet of views into an (O, ...) stack (indexing is cheaper than unpacking an array)."""
+    order = len(stacked)
+    return Jet(stacked[0], stacked[1] if order > 1 else None, stacked[2] if order > 2 else None)
 
 
-def reach_check(geom: Geometry, piv: Pivot) -> None:
-    """Raise :class:`ReachError` for the first pose where some leg's equation has no real root."""
-    disc = leg_discriminant(piv.w.value, geom.direction, geom.length)
+def _stack(poses: np.ndarray, d1: np.ndarray | None, d2: np.ndarray | None) -> np.ndarray:
+    """(O, N, naxes): the poses and the derivatives given (d2 only with d1), broadcast to the poses."""
+    if d1 is None:
+        return poses[None]
+    x = np.empty((2 if d2 is None else 3, *poses.shape))
+    x[0], x[1] = poses, d1
+    if d2 is not None:
+        x[2] = d2
+    return x
+
+
+def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> None:
+    """Raise :class:`ReachError` for the first pose where some leg's equation has no real root
+    (``disc``: the leg discriminants when already known)."""
+    if disc is None:
+        disc = leg_discriminant(piv.w.value, geom.direction, geom.length)
     bad = ~(disc >= 0.0)  # NaN poses are out of reach too
-    if not bad.any():
+    if not np.count_nonzero(bad):
         return
     index, leg = (int(v[0]) for v in np.nonzero(bad))
     w = piv.w.value[index, leg]
@@ -160,9 +203,9 @@ def reach_check(geom: Geometry, piv: Pivot) -> None:
 def inverse(geom: Geometry, poses: np.ndarray, d1: np.ndarray | None = None,
             d2: np.ndarray | None = None) -> tuple[Jet, Pivot]:
     """Joint values (N, nj) mm and their path derivatives; always checks reach."""
-    piv = pivot(geom, poses, d1, d2)
-    reach_check(geom, piv)
-    rho = solve_leg(piv.w, geom.direction, geom.length, geom.sigma)
+    piv, w = _pivot(geom, poses, d1, d2)
+    rho, disc = solve_leg(w, geom.direction, geom.length, geom.sigma)
+    reach_check(geom, piv, disc)
     n, nj = len(poses), len(geom.joint_names)
     out = []
     for k, x in enumerate(rho):
@@ -183,10 +226,22 @@ def leg_vectors(geom: Geometry, piv: Pivot, q: np.ndarray) -> np.ndarray:
     return piv.w.value - rho[..., None] * geom.direction
 
 
-def _omega_directions(beta: np.ndarray) -> dict[str, np.ndarray]:
-    """Unit angular velocities per unit rate: B -> y, A -> R_y(beta)·x (exact, not the paper's i)."""
-    gam = np.stack([np.cos(beta), np.zeros_like(beta), -np.sin(beta)], axis=-1)
-    return {"B": np.broadcast_to(_Y, gam.shape), "A": gam}
+def _omega_cross(geom: Geometry, beta: np.ndarray, v: np.ndarray) -> list[tuple[int, tuple]]:
+    """(column, components of omega × v) per angle axis of the machine, with the unit angular
+    velocities per unit rate B -> y and A -> R_y(beta)·x = (cos beta, 0, -sin beta) (exact, not the
+    paper's i); ``v`` (N, ..., 3), ``beta`` (N,) broadcast on v[..., 0]. Closed form (np.cross is slow
+    on small batches); a zero component is the float 0.0."""
+    out = []
+    col = geom.axis("B")
+    if col is not None:
+        out.append((col, (v[..., 2], 0.0, -v[..., 0])))
+    col = geom.axis("A")
+    if col is not None:
+        cb, sb = np.cos(beta), np.sin(beta)
+        if v.ndim == 3:
+            cb, sb = cb[:, None], sb[:, None]
+        out.append((col, (sb * v[..., 1], -sb * v[..., 0] - cb * v[..., 2], cb * v[..., 1])))
+    return out
 
 
 def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,6 +252,7 @@ def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.
     share from the other legs through Pi = I - s nᵀ/(n·s).
     """
     n, nj, na = len(q), len(geom.joint_names), len(geom.axes)
+    lay = geom.layout
     ba = leg_vectors(geom, piv, q)
     a_mat = np.zeros((n, nj, na))
     b_mat = np.zeros((n, nj, nj))
@@ -207,14 +263,13 @@ def matrices(geom: Geometry, piv: Pivot, q: np.ndarray) -> tuple[np.ndarray, np.
         ba_t[..., 2] -= dot(ba, s) / s[2]
         a_mat[:, geom.serial_joint, geom.axis("Z")] = 1.0
         b_mat[:, geom.serial_joint, geom.serial_joint] = s[2]
-    cols = geom.translation_axes
     rows = geom.leg_joint
-    a_mat[:, rows[:, None], np.array(cols)[None, :]] = ba_t[..., : len(cols)]
-    puu = geom.leg_puu
-    for letter, omega in _omega_directions(piv.beta.value).items():
-        col = geom.axis(letter)
-        if col is not None and puu.any():
-            a_mat[:, rows[puu], col] = dot(ba[:, puu], np.cross(omega[:, None, :], piv.r.value[:, puu]))
+    ncols = len(geom.translation_axes)  # X Y (Z) come first in the axis order
+    a_mat[:, rows, :ncols] = ba_t[..., :ncols]
+    if lay.puu.size:
+        arm = ba[:, lay.puu]
+        for col, (cx, cy, cz) in _omega_cross(geom, piv.beta.value, piv.r.value[:, lay.puu]):
+            a_mat[:, rows[lay.puu], col] = arm[..., 0] * cx + arm[..., 1] * cy + arm[..., 2] * cz
     b_mat[:, rows, rows] = dot(ba, geom.direction)
     return a_mat, b_mat
 
@@ -227,21 +282,18 @@ def jacobian_pivot(a_mat: np.ndarray, b_mat: np.ndarray) -> np.ndarray:
 def tip_transform(geom: Geometry, piv: Pivot) -> np.ndarray:
     """T (N, naxes, naxes) with xdot_tip = T·xdot_P: tdot = Pdot + omega × (t - P) = Pdot - l·omega × u."""
     n, na = len(piv.u.value), len(geom.axes)
-    t_mat = np.broadcast_to(np.eye(na), (n, na, na)).copy()
-    cols = geom.translation_axes
-    for letter, omega in _omega_directions(piv.beta.value).items():
-        col = geom.axis(letter)
-        if col is not None:
-            lever = -geom.tool_length * np.cross(omega, piv.u.value)
-            t_mat[:, cols, col] = lever[:, : len(cols)]
+    t_mat = np.zeros((n, na, na))
+    t_mat.reshape(n, na * na)[:, :: na + 1] = 1.0
+    ncols = len(geom.translation_axes)
+    for col, parts in _omega_cross(geom, piv.beta.value, piv.u.value):
+        for row in range(ncols):
+            t_mat[:, row, col] = -geom.tool_length * parts[row]
     return t_mat
 
 
 def normalised_rows(geom: Geometry, a_mat: np.ndarray) -> np.ndarray:
     """A with each leg row divided by L_k (PPa) or L_k·h (PUU): dimensionless parallel margin."""
-    scale = np.ones(len(geom.joint_names))
-    scale[geom.leg_joint] = geom.length * np.where(geom.leg_puu, geom.lever_arm, 1.0)
-    return a_mat / scale[None, :, None]
+    return a_mat / geom.layout.row_scale[None, :, None]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -263,10 +315,11 @@ def _pick(ok: np.ndarray, score: np.ndarray) -> np.ndarray:
 def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np.ndarray:
     """Tip poses (N, naxes) from joints (N, nj). ``seed`` (N, naxes) picks the branch / starts Newton."""
     n = len(q)
+    lay = geom.layout
     rho = q[:, geom.leg_joint]
     sliders = geom.origin + rho[..., None] * geom.direction  # a_k (N, K, 3)
-    trans = np.flatnonzero(~geom.leg_puu)
-    home_piv = pivot(geom, geom.home[None])
+    trans, puu = lay.ppa, lay.puu
+    home_piv = geom.home_pivot
     seed_piv = pivot(geom, seed) if seed is not None else None
 
     centers = sliders[:, trans] - geom.attachment[trans]
@@ -281,15 +334,15 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
         score = np.linalg.norm(cand - seed_piv.base.value[:, None], axis=-1)
     else:
         dims = 2 if geom.translation == "biglide" else 3
-        home_det = det(_home_leg_vectors(geom, home_piv)[trans][:, :dims])
+        home_det = det(geom.home_links[trans][:, :dims])
         dets = det(links[..., :dims])
         score = (np.sign(dets) != np.sign(home_det)).astype(float)
-    base = np.take_along_axis(cand, _pick(ok, score)[:, None, None], axis=1)[:, 0]
+    rows = np.arange(n)
+    base = cand[rows, _pick(ok, score)]
 
     beta, gamma = np.zeros(n), np.zeros(n)
-    puu = np.flatnonzero(geom.leg_puu)
     if geom.rotation == "revolute":
-        beta = _revolute(geom, base, sliders, puu, home_piv, seed_piv)
+        beta = _revolute(geom, base, sliders, puu, seed_piv)
     elif geom.rotation == "universal":
         if seed_piv is not None:
             start = np.stack([seed_piv.beta.value, seed_piv.gamma.value], axis=-1)
@@ -297,9 +350,9 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
             start = np.tile([home_piv.beta.value[0], home_piv.gamma.value[0]], (n, 1))
         v = base[:, None, :] - sliders[:, puu]
         beta, gamma = two_leg_newton(v, geom.attachment[puu], geom.length[puu], start).T
-        rc = rotated(beta, gamma, geom.attachment[puu])[0]
+        rc = rotate(beta[None], gamma[None], geom.attachment[puu])[0]
         bad = ~_mode_ok(geom, puu, base[:, None, :] + rc - sliders[:, puu])
-        if bad.any():
+        if np.count_nonzero(bad):
             index = int(np.flatnonzero(bad)[0])
             raise KinematicsError(
                 f"pose {index}: orientation forward kinematics converged to another working mode "
@@ -308,16 +361,24 @@ def forward(geom: Geometry, q: np.ndarray, seed: np.ndarray | None = None) -> np
     p = base.copy()
     if geom.serial_joint >= 0:
         p += q[:, geom.serial_joint, None] * geom.serial_direction
-    u = rotated(beta, gamma, _Z)[0][:, 0] if geom.rotation else _Z[0]
+    u = rotate(beta[None], gamma[None], _Z)[0, :, 0] if geom.rotation else _Z[0]
     tip = p - geom.tool_length * u
-    columns = {"X": tip[:, 0], "Y": tip[:, 1], "Z": tip[:, 2], "A": gamma / DEG, "B": beta / DEG}
-    return np.stack([columns[a] for a in geom.axes], axis=-1)
+    out = np.empty((n, len(geom.axes)))
+    out[:, : len(geom.translation_axes)] = tip[:, : len(geom.translation_axes)]
+    for i in geom.rotation_axes:
+        out[:, i] = (gamma if geom.axes[i] == "A" else beta) / DEG
+    return out
 
 
 def _home_leg_vectors(geom: Geometry, home_piv: Pivot) -> np.ndarray:
     """b_k - a_k (K, 3) at the home pose: the reference for the assembly-mode signs."""
-    rho = solve_leg(Jet(home_piv.w.value), geom.direction, geom.length, geom.sigma).value
+    rho = solve_leg(home_piv.w.value[None], geom.direction, geom.length, geom.sigma)[0].value
     return (home_piv.w.value - rho[..., None] * geom.direction)[0]
+
+
+def _y_arm(r: np.ndarray, links: np.ndarray) -> np.ndarray:
+    """(y × r)·links over the last axis: the moment arm of a link about the beta axis."""
+    return r[..., 2] * links[..., 0] - r[..., 0] * links[..., 2]
 
 
 def _unassemblable(geom: Geometry, disc: np.ndarray, legs: np.ndarray, what: str) -> None:
@@ -331,7 +392,7 @@ def _unassemblable(geom: Geometry, disc: np.ndarray, legs: np.ndarray, what: str
             bound=0.0)
 
 
-def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.ndarray, home_piv: Pivot,
+def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.ndarray,
               seed_piv: Pivot | None) -> np.ndarray:
     """beta (N,) from the single PUU leg, closed form; the root of the home (or seed) branch."""
     k = int(puu[0])
@@ -345,8 +406,7 @@ def _revolute(geom: Geometry, base: np.ndarray, sliders: np.ndarray, puu: np.nda
     if seed_piv is not None:
         score = np.abs((cand - seed_piv.beta.value[:, None] + np.pi) % (2 * np.pi) - np.pi)
     else:
-        home_r = home_piv.r.value[0, k]
-        home_arm = np.cross(_Y, home_r) @ _home_leg_vectors(geom, home_piv)[k]
-        arms = dot(np.cross(_Y, r), links)
+        home_arm = _y_arm(geom.home_pivot.r.value[0, k], geom.home_links[k])
+        arms = _y_arm(r, links)
         score = (np.sign(arms) != np.sign(home_arm)).astype(float)
-    return np.take_along_axis(cand, _pick(ok, score)[:, None], axis=1)[:, 0]
+    return cand[np.arange(len(cand)), _pick(ok, score)]
