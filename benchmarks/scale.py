@@ -37,9 +37,10 @@ from modpkm_cnc.service.app import Settings, create_app  # noqa: E402
 
 SAMPLES = REPO / "gcode_samples"
 CORPUS = REPO / ".." / "shared" / "gcode-corpus"
-JOB = (SAMPLES / "contour3.ngc", "biglide3")
-MULTI_RUN = [(CORPUS / "cam3" / "scorpion.nc", "biglide3"),
-             (CORPUS / "cam3" / "vcarve_cereal.ngc", "biglide3"),
+JOB = (SAMPLES / "simultaneous5.ngc", "biglide5")
+# Programs whose runs are planned in comparable pieces (the longest run bounds the speed-up).
+MULTI_RUN = [(CORPUS / "cam3" / "LHchips4_generic_iso.ngc", "biglide3"),
+             (CORPUS / "cam3" / "fusion_metric_1108_wall.nc", "biglide3"),
              (SAMPLES / "contour3.ngc", "biglide3")]
 
 
@@ -135,17 +136,42 @@ def throughput(jobs: int, repeats: int, root: Path) -> list[tuple[str, int, floa
     return rows
 
 
-def within_job(repeats: int, root: Path) -> tuple[str, int, float, float]:
-    program, machine = next((p, m) for p, m in MULTI_RUN if p.is_file())
-    options = PostOptions(origin=fit_origin(program, machine))
-    times = {1: [], 2: []}
-    runs = 0
-    for _ in range(repeats):
-        for n in (1, 2):
+def longest_share(program: Path, machine_name: str, origin: tuple[float, float, float]) -> tuple[int, float]:
+    """Runs of the program and the longest run's share of the whole (inline) planning time."""
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.kinematics import load_machine
+    from modpkm_cnc.path import PathOptions, Stop, build_path
+    from modpkm_cnc.planning.post import machine_origin
+    from modpkm_cnc.planning.window import plan_run
+
+    machine = load_machine(machine_name)
+    options = PathOptions(path_tolerance=machine.path_tolerance,
+                          orientation_tolerance=machine.orientation_tolerance, machine=machine.name)
+    zero = machine_origin(machine, origin)
+    times = []
+    for item in build_path(interpret(program), axes=machine.axes, options=options, source=str(program)):
+        if not isinstance(item, Stop):
             start = time.perf_counter()
-            runs = post(program, machine, root / f"multi{n}.mcap", options=options, planners=n).runs
-            times[n].append(time.perf_counter() - start)
-    return program.name, runs, statistics.median(times[1]), statistics.median(times[2])
+            plan_run(item, machine, zero)
+            times.append(time.perf_counter() - start)
+    return len(times), max(times) / sum(times)
+
+
+def within_job(repeats: int, root: Path) -> list[tuple[str, int, float, float, float]]:
+    """(program, runs, longest run's share of the planning, median s on 1 and on 2 processes)."""
+    rows = []
+    for program, machine in (pm for pm in MULTI_RUN if pm[0].is_file()):
+        origin = fit_origin(program, machine)
+        runs, share = longest_share(program, machine, origin)
+        times: dict[int, list[float]] = {1: [], 2: []}
+        options = PostOptions(origin=origin)
+        for _ in range(repeats):
+            for n in (1, 2):
+                start = time.perf_counter()
+                post(program, machine, root / f"multi{n}.mcap", options=options, planners=n)
+                times[n].append(time.perf_counter() - start)
+        rows.append((program.name, runs, share, statistics.median(times[1]), statistics.median(times[2])))
+    return rows
 
 
 def main() -> None:
@@ -156,7 +182,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
         rows = throughput(args.jobs, args.repeats, root)
-        name, runs, one, two = within_job(args.repeats, root)
+        multi = within_job(args.repeats, root)
     print(f"(a) {args.jobs} jobs of {JOB[0].name} on {JOB[1]} submitted at once\n")
     print("| backend | workers | jobs/min | vs 1 worker | note |")
     print("|---|---:|---:|---:|---|")
@@ -165,10 +191,11 @@ def main() -> None:
         ratio = f"{rate / base[backend]:.2f}" if rate and base.get(backend) else "-"
         print(f"| {backend} | {workers} | {rate:.1f} | {ratio} | {note} |" if rate else
               f"| {backend} | {workers} | - | - | {note} |")
-    print(f"\n(b) one job: {name}, {runs} runs between stops, post on 1 and 2 local processes\n")
-    print("| program | runs | 1 process s | 2 processes s | speed-up |")
-    print("|---|---:|---:|---:|---:|")
-    print(f"| {name} | {runs} | {one:.2f} | {two:.2f} | {one / two:.2f} |")
+    print("\n(b) one job, post (wall s, whole pipeline) with its runs planned on 1 and 2 local processes\n")
+    print("| program | runs | longest run, share of planning | 1 process s | 2 processes s | speed-up |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, runs, share, one, two in multi:
+        print(f"| {name} | {runs} | {share:.0%} | {one:.2f} | {two:.2f} | {one / two:.2f} |")
 
 
 if __name__ == "__main__":
