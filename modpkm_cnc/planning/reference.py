@@ -18,7 +18,7 @@ from toppra.algorithm.algorithm import ParameterizationReturnCode
 from toppra.constraint import DiscretizationType, LinearConstraint
 from toppra.interpolator import AbstractGeometricPath
 
-from modpkm_cnc.planning.topp import ToppFailure
+from modpkm_cnc.planning.topp import ToppFailure, stage_inputs
 
 
 class _Grid(AbstractGeometricPath):
@@ -137,16 +137,12 @@ def solve_stages_toppra(
     """:func:`modpkm_cnc.planning.topp.solve_stages`, by toppra: same arguments, same results (ṡ, s̈ and
     ``free``, the last gridpoint whose speed does not depend on the stop at the end: where the
     controllable sets ending at rest and ending open agree, to 1e-9 relative)."""
-    dq_left = dq if dq_left is None else dq_left
-    ddq_left = ddq if ddq_left is None else ddq_left
-    finite = xcap[np.isfinite(xcap)]
-    if finite.size == 0 or finite.max() <= 0:
-        raise ToppFailure("no finite speed bound on this stretch")
+    dq_left, ddq_left, xcap_max = stage_inputs(dq, ddq, dq_left, ddq_left, xcap)
     # sigma advances by 1 per stage on average and x = (dsigma/dtau)² <= 1. With sigma in [0, 1] instead,
     # slow feeds on long windows make u = d²sigma/dtau² ~ 1e4 and seidel reports them uncontrollable.
     stages = s.size - 1
     ls = float(s[-1] - s[0]) / stages
-    vref = float(np.sqrt(finite.max()))
+    vref = float(np.sqrt(xcap_max))
     ts = ls / vref
     sigma = (s - s[0]) / ls
     sigma[-1] = float(stages)

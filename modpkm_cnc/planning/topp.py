@@ -147,6 +147,15 @@ def _ragged(mask, *arrays) -> tuple[list, ...]:
     return tuple([f[cuts[i]:cuts[i + 1]] for i in range(mask.shape[0])] for f in flat)
 
 
+def stage_inputs(dq, ddq, dq_left, ddq_left, xcap) -> tuple[np.ndarray, np.ndarray, float]:
+    """The left limits (default: the values themselves) and the largest finite ṡ² bound of a stretch;
+    :class:`ToppFailure` if nothing bounds the speed (shared by every solver of the same problem)."""
+    finite = xcap[np.isfinite(xcap)]
+    if finite.size == 0 or finite.max() <= 0:
+        raise ToppFailure("no finite speed bound on this stretch")
+    return (dq if dq_left is None else dq_left, ddq if ddq_left is None else ddq_left, float(finite.max()))
+
+
 def solve_stages(
     s: np.ndarray, dq: np.ndarray, ddq: np.ndarray, amax: np.ndarray, xcap: np.ndarray, sd_start: float,
     dq_left: np.ndarray | None = None, ddq_left: np.ndarray | None = None,
@@ -171,15 +180,11 @@ def solve_stages(
     back to the start, the recursion being the same) K_i, hence the forward pass up to i, is that of
     the whole run, whatever follows.
     """
-    dq_left = dq if dq_left is None else dq_left
-    ddq_left = ddq if ddq_left is None else ddq_left
-    finite = xcap[np.isfinite(xcap)]
-    if finite.size == 0 or finite.max() <= 0:
-        raise ToppFailure("no finite speed bound on this stretch")
+    dq_left, ddq_left, xcap_max = stage_inputs(dq, ddq, dq_left, ddq_left, xcap)
     n = s.size - 1
     amax = np.broadcast_to(amax, dq.shape)
     c, m, X = stage_rows(s, dq, ddq, dq_left, ddq_left, amax, xcap)
-    X = np.minimum(X, finite.max())  # a stretch bounded by nothing but the feed elsewhere (rapids)
+    X = np.minimum(X, xcap_max)  # a stretch bounded by nothing but the feed elsewhere (rapids)
     # Backward: K_i = min(X_i, (K_{i+1} + c)/m) over rows with m > 0, K_{i+1} in [0, X_{i+1}].
     up = m > 0
     with np.errstate(divide="ignore", invalid="ignore"):
