@@ -1,0 +1,136 @@
+"""Compiled scalar kernels of the planning core (numba).
+
+TOPP-RA's passes are recursions over the stages, one scalar step per stage: in numpy they are Python
+loops (~5 µs a stage with their row set-up), compiled they cost ~0.2 µs, the same arithmetic in the same
+order, so the results are the same to the last bit. Compiled on first use and cached beside this file
+(or in numba's user cache when this folder is read-only).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+
+@functools.cache
+def _jit(fn):
+    import numba  # imported on first use: the interpreter and the service need none of it
+
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # no writable cache location at all: compile in every process
+        return numba.njit(nogil=True)(fn)
+
+
+def _stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max, x0):  # pragma: no cover (compiled)
+    """See :func:`modpkm_cnc.planning.topp.solve_stages`; returns (x (n+1,), K (n+1,), free, status),
+    status 1 when the start x0 is outside the controllable set (x[0] = x0 then)."""
+    n = s.size - 1
+    nj = dq.shape[1]
+    rows = 2 * nj
+    C = np.empty((n, rows))
+    M = np.empty((n, rows))
+    X = np.empty(n)
+    p = np.empty(rows)
+    q = np.empty(rows)
+    for i in range(n):
+        # Stage i: |q'u + q''x| <= amax at its start (values at s_i) and at its end (left limits at
+        # s_{i+1}), u = (y - x) / 2Δ, (x, y) = (x_i, x_{i+1}); each row reads |p·y + q·x| <= 1.
+        td = 2.0 * (s[i + 1] - s[i])
+        for j in range(nj):
+            a0 = dq[i, j] / amax[i, j]
+            b0 = ddq[i, j] / amax[i, j]
+            a1 = dq_left[i + 1, j] / amax[i + 1, j]
+            b1 = ddq_left[i + 1, j] / amax[i + 1, j]
+            p[j] = a0 / td
+            q[j] = b0 - a0 / td
+            p[nj + j] = a1 / td + b1
+            q[nj + j] = -a1 / td
+        pmax = 0.0
+        for r in range(rows):
+            pmax = max(pmax, abs(p[r]))
+        bound = xcap[i]
+        for r in range(rows):
+            # A row whose y coefficient is negligible against the stage's others bounds x alone:
+            # solved for y it would be the difference of two huge numbers near x = 1/|q|.
+            if abs(p[r]) <= 1e-10 * pmax:
+                C[i, r] = np.inf
+                M[i, r] = 0.0
+                if q[r] != 0.0:
+                    bound = min(bound, 1.0 / abs(q[r]))
+            else:  # -c + m·x <= y <= c + m·x
+                c = 1.0 / abs(p[r])
+                m = -np.sign(p[r]) * q[r] * c
+                C[i, r] = c
+                M[i, r] = m
+                if m < 0.0:  # the band's top stays >= 0
+                    bound = min(bound, c / -m)
+        for r in range(rows):  # every band's bottom under every band's top
+            for k in range(rows):
+                dm = M[i, r] - M[i, k]
+                if dm > 0.0:
+                    bound = min(bound, (C[i, r] + C[i, k]) / dm)
+        X[i] = min(bound, xcap_max)
+    # Backward: K_i = min(X_i, (K_{i+1} + c)/m over rows with m > 0), from K_n = 0 (the stop) and,
+    # alongside until the two meet, from K_n = xcap_n (an open end).
+    K = np.zeros(n + 1)
+    k = 0.0
+    kf = xcap[n]
+    free = -1
+    i = n - 1
+    while i >= 0:
+        h = X[i]
+        hf = X[i]
+        for r in range(rows):
+            if M[i, r] > 0.0:
+                w = 1.0 / M[i, r]
+                v = (k + C[i, r]) * w
+                if v < h:
+                    h = v
+                v = (kf + C[i, r]) * w
+                if v < hf:
+                    hf = v
+        k = max(h, 0.0)
+        K[i] = k
+        kf = max(hf, 0.0)
+        i -= 1
+        if kf == k:
+            free = i + 1
+            break
+    while i >= 0:
+        h = X[i]
+        for r in range(rows):
+            if M[i, r] > 0.0:
+                v = (k + C[i, r]) * (1.0 / M[i, r])
+                if v < h:
+                    h = v
+        k = max(h, 0.0)
+        K[i] = k
+        i -= 1
+    xs = np.empty(n + 1)
+    if x0 > K[0]:
+        # The caller keeps the previous window's grid on the overlap, so the start state is
+        # controllable up to rounding; anything bigger is a real failure.
+        if x0 > K[0] * (1 + 1e-6) + 1e-12:
+            xs[0] = x0
+            return xs, K, free, 1
+        x0 = K[0]
+    # Forward, greedy: x_{i+1} = min(K_{i+1}, c + m·x_i over the rows).
+    x = x0
+    xs[0] = x
+    for i in range(n):
+        y = K[i + 1]
+        for r in range(rows):
+            v = C[i, r] + M[i, r] * x
+            if v < y:
+                y = v
+        x = max(y, 0.0)
+        xs[i + 1] = x
+    return xs, K, free, 0
+
+
+def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0: float):
+    """The compiled passes on C-contiguous float64 copies of the arrays (one compiled signature)."""
+    arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (s, dq, ddq, dq_left, ddq_left, amax, xcap))
+    return _jit(_stage_passes)(*arrays, float(xcap_max), float(x0))
