@@ -276,6 +276,8 @@ def test_feed_cap_sag_in_blends_is_planned_for_not_refined(monkeypatch):
     ours = plan_run(run, m, np.zeros(3))
     monkeypatch.setattr(window, "FEED_SAG", 0.0)
     refined = plan_run(run, m, np.zeros(3))
-    assert ours.solves < refined.solves and ours.gridpoints < 0.8 * refined.gridpoints
+    initial = run_gridpoints(JointSpace(run, m, np.zeros(3)), PlanOptions()).size
+    assert ours.solves < refined.solves
+    assert ours.gridpoints - initial < 0.5 * (refined.gridpoints - initial)
     assert 0 <= ours.duration / refined.duration - 1 < 1e-4
     assert verify_run(ours).max_feed_ratio <= 1.0

@@ -30,9 +30,10 @@ class PlanOptions:
                                   # between gridpoints, where TOPP-RA does not hold the limits
     feed_margin: float = 2e-4     # the feed cap is planned at (1 - feed_margin) x the programmed value
     feed_override: float = 1.0    # multiplies the programmed feed cap (not rapids)
-    ds_max: float = 2.0           # longest stage, mm of path
+    ds_max: float = 1.0           # longest stage, mm of path
     dtheta: float = 0.05          # joint-space turning per stage, rad (curved pieces get more stages)
-    min_stages_per_piece: int = 1
+    min_stages_per_piece: int = 3  # ṡ² is affine on a stage: a short line between two slow corners
+                                  # needs stages to speed up and slow down (one cost 2 % on LHchips4)
     stages_per_limited_blend: int = 12  # on blends where the acceleration limits bind (run_gridpoints)
     min_stages_per_run: int = 32  # short runs are all acceleration: a coarse grid would cost ~1 % of time
     max_stages_per_piece: int = 20_000
