@@ -17,6 +17,9 @@ RUN pip install -c constraints.txt ".[distributed]" \
     && mkdir /data && chown modpkm:modpkm /data
 
 USER modpkm
+# Compile the planner's numba kernels once, into the user's cache (the package folder is read-only).
+RUN python -c "import numpy as np; from modpkm_cnc.planning.topp import solve_stages; \
+solve_stages(np.linspace(0, 1, 3), np.ones((3, 1)), np.zeros((3, 1)), np.ones(1), np.ones(3), 0.0)"
 VOLUME /data
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s \

@@ -76,10 +76,12 @@ PROGRAMS = [
     ("cam3/fusion_3018_adaptive_slot", CORPUS / "cam3" / "fusion_3018_adaptive_slot.nc", "biglide3", True),
     ("cam3/camotics_tpl_engrave", CORPUS / "cam3" / "camotics_tpl_engrave.ngc", "biglide3", True),
 ]
-THROUGHPUT_ONLY = [(f"cam3/{Path(name).stem}", CORPUS / "cam3" / name, "biglide3", True) for name in (
+PROGRAMS += [(f"cam3/{Path(name).stem}", CORPUS / "cam3" / name, "biglide3", True) for name in (
     "vcarve_cereal.ngc", "jscut_tball.gcode", "openvoronoi_vcarve.ngc", "LHchips4_generic_iso.ngc",
     "cameo_iso_nnumbered.nc",
 )]
+# End to end only (once: 169k lines, 21 minutes of machining; a 4x finer solve would take many minutes).
+THROUGHPUT_ONLY = [("large/stellabee1", CORPUS / "large" / "stellabee1.ngc", "biglide3", False)]
 MEMORY_PROGRAM = ("cam3/fusion_3018_adaptive_slot", CORPUS / "cam3" / "fusion_3018_adaptive_slot.nc",
                   "biglide3")
 
@@ -185,8 +187,10 @@ def attempt(fn, *args) -> float | str:
 
 def end_to_end(path: Path, machine: str, origin, repeat: int = 3) -> dict[str, float]:
     """Median G-code lines and machining seconds per CPU second of this process over ``repeat`` posts
-    (CPU time, not wall time: the benchmark machine is shared)."""
-    rates, speeds = [], []
+    with one planner (CPU time, not wall time: the benchmark machine is shared), and the median wall
+    time of as many posts with one planner process per CPU (``post --jobs``' default)."""
+    rates, speeds, walls = [], [], []
+    jobs = os.cpu_count() or 1
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeat):
             start = time.process_time()
@@ -194,8 +198,12 @@ def end_to_end(path: Path, machine: str, origin, repeat: int = 3) -> dict[str, f
             cpu = time.process_time() - start
             rates.append(s.lines / cpu)
             speeds.append(s.cycle_time_s / cpu)
+            start = time.perf_counter()
+            post(path, machine, Path(tmp) / "out.mcap", options=PostOptions(origin=origin), planners=jobs)
+            walls.append(time.perf_counter() - start)
     return {"lines": s.lines, "lines_per_s": statistics.median(rates), "realtime": statistics.median(speeds),
-            "cycle": s.cycle_time_s, "samples": s.samples, "cpu": s.lines / statistics.median(rates)}
+            "cycle": s.cycle_time_s, "samples": s.samples, "cpu": s.lines / statistics.median(rates),
+            "wall_jobs": jobs, "wall_lines_per_s": s.lines / statistics.median(walls)}
 
 
 IMPORT_CHILD = """
@@ -274,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     base = PlanOptions()
     fine = PlanOptions(ds_max=base.ds_max / args.fine, dtheta=base.dtheta / args.fine,
                        window_stages=int(base.window_stages * args.fine),
+                       min_stages_per_piece=int(base.min_stages_per_piece * args.fine),
                        stages_per_limited_blend=int(base.stages_per_limited_blend * args.fine))
     fast = PlanOptions(feed_override=args.fast_override)
     machines: dict[str, Machine] = {}
@@ -289,7 +298,8 @@ def main(argv: list[str] | None = None) -> int:
             row["cart"] = attempt(plan_total, path, m, origin, "cartesian", base)
             row["ours_fast"] = attempt(plan_total, path, m, origin, "ours", fast)
             row["cart_fast"] = attempt(plan_total, path, m, origin, "cartesian", fast)
-        row["e2e"] = attempt(end_to_end, path, mname, origin_xyz, 1 if "cameo" in label or args.quick else 3)
+        once = args.quick or "cameo" in label or "large" in label
+        row["e2e"] = attempt(end_to_end, path, mname, origin_xyz, 1 if once else 3)
         rows.append(row)
         print(f"done {label}", file=sys.stderr, flush=True)
 
@@ -358,25 +368,28 @@ def render(rows: list[dict], mem: list, fine: float, fast: float, imports: float
         f"(target >= 1.5); on 3-axis work {med(r3)} and {med(r3f)}." if real else "",
         "",
         "| program | machine | lines | machining s | samples | CPU s | lines per CPU s "
-        "| machining s per CPU s |",
-        "|---|---|---:|---:|---:|---:|---:|---:|",
+        "| machining s per CPU s | lines per wall s, one planner per CPU |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     groups: dict[str, list[dict]] = {"sample programs": [], "corpus CAM programs": []}
     for r in rows:
         e = r["e2e"] if isinstance(r["e2e"], dict) else None
         if e is None:
-            out.append(f"| {r['label']} | {r['machine']} | - | - | - | - | fails | fails |")
+            out.append(f"| {r['label']} | {r['machine']} | - | - | - | - | fails | fails | fails |")
             continue
-        groups["corpus CAM programs" if r["label"].startswith("cam") else "sample programs"].append(e)
+        group = "corpus CAM programs" if r["label"].startswith(("cam", "large")) else "sample programs"
+        groups[group].append(e)
         out.append(f"| {r['label']} | {r['machine']} | {e['lines']} | {e['cycle']:.1f} | {e['samples']} "
-                   f"| {e['cpu']:.2f} | {e['lines_per_s']:.0f} | {e['realtime']:.1f} |")
+                   f"| {e['cpu']:.2f} | {e['lines_per_s']:.0f} | {e['realtime']:.1f} "
+                   f"| {e['wall_lines_per_s']:.0f} ({e['wall_jobs']}) |")
     out.append("")
     for name, es in groups.items():
         if es:
             lines, cpu, cycle = (sum(e[k] for e in es) for k in ("lines", "cpu", "cycle"))
             rate, speed = med([e["lines_per_s"] for e in es], ".0f"), med([e["realtime"] for e in es], ".1f")
+            wall = med([e["wall_lines_per_s"] for e in es], ".0f")
             out.append(f"End to end on the {len(es)} {name}: median {rate} G-code lines per CPU s "
-                       f"(target >= 10 000), {speed} "
+                       f"(target >= 10 000), {wall} per wall s with one planner per CPU, {speed} "
                        f"machining s per CPU s at 1 kHz; all together {lines / cpu:.0f} lines and "
                        f"{cycle / cpu:.1f} machining s per CPU s.")
     out.append(f"Import of the pipeline, once per process and not counted above: {imports:.2f} CPU s.")

@@ -281,3 +281,20 @@ def test_feed_cap_sag_in_blends_is_planned_for_not_refined(monkeypatch):
     assert ours.gridpoints - initial < 0.5 * (refined.gridpoints - initial)
     assert 0 <= ours.duration / refined.duration - 1 < 1e-4
     assert verify_run(ours).max_feed_ratio <= 1.0
+
+
+def test_a_stalled_plan_names_the_line(monkeypatch):
+    # A plan whose speed reached zero inside a run cannot be timed; the error says where, not just that.
+    from modpkm_cnc.planning import window
+    from modpkm_cnc.planning.topp import ToppFailure
+
+    def stalled(s, sd):
+        raise ToppFailure("the path speed stalls at zero inside a run")
+
+    m = kinematics.load_machine("biglide3")
+    pts = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [10.0, 10.0, 0.0]])
+    (run,) = runs_of(m, moves_from(m, pts, p_tol=0.05))
+    monkeypatch.setattr(window, "stage_times", stalled)
+    with pytest.raises(PlanningError) as err:
+        plan_run(run, m, np.zeros(3), file="prog.ngc")
+    assert err.value.line in (2, 3) and "stalls at zero" in str(err.value)

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.planning.checks import (
     PointCache,
     check_corners,
@@ -402,7 +401,8 @@ class _Planner:
         try:
             t = stage_times(s, sd)
         except ToppFailure as exc:
-            raise PlanningError(str(exc), file=self.file) from exc
+            k = int(np.argmax(sd[:-1] + sd[1:] <= 0))
+            raise fail(self.space.run, self.file, s[k], str(exc)) from exc
         opts = self.opts
         return RunPlan(space=self.space, s=s, sd=sd, sdd=sdd, t=t, vmax=self.vlim, amax=self.alim,
                        margin=opts.margin, feed_override=opts.feed_override, file=self.file,
