@@ -4,12 +4,13 @@ our closed-form TOPP-RA solver and with the toppra library (the peer) on the sam
 A CAM-like program (short G1 chords along a smooth curve, G64 blending) on a catalog machine, built
 with the real tool path stage, planned with :func:`plan_run` and sampled at 1 kHz with the post-checks.
 
-    python benchmarks/planning_core.py [--machine biglide5] [--lines 5000] [--chord 0.5]
+    python benchmarks/planning_core.py [--machine biglide5] [--lines 5000] [--chord 0.5] [--repeat 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -45,6 +46,25 @@ def cam_moves(machine, lines: int, chord: float, feed: float) -> list[Move]:
     return moves
 
 
+def measure(runs, machine, origin, opts: PlanOptions) -> dict[str, float]:
+    """Plan and sample every run: seconds planning, sampling, inside the solver; counts and peaks."""
+    out = dict.fromkeys(("plan", "sample", "topp", "cycle", "samples", "gridpoints", "solved"), 0.0)
+    report = new_report(machine)
+    for run in runs:
+        t0 = time.perf_counter()
+        plan = plan_run(run, machine, origin, opts, file="bench.ngc")
+        t1 = time.perf_counter()
+        for block in sample_run(plan, 1000.0, t0=out["cycle"], report=report):
+            out["samples"] += block.t.size
+        out["sample"] += time.perf_counter() - t1
+        out["plan"] += t1 - t0
+        out["gridpoints"] += plan.gridpoints
+        out["solved"] += plan.solved_gridpoints
+        out["topp"] += plan.topp_seconds
+        out["cycle"] += plan.duration
+    return {**out, "v": report.vel_ratio, "a": report.acc_ratio}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--machine", default="biglide5")
@@ -52,6 +72,7 @@ def main() -> int:
     ap.add_argument("--chord", type=float, default=0.5, help="mm per G1 line")
     ap.add_argument("--feed", type=float, default=3000.0, help="mm/min")
     ap.add_argument("--window", type=int, default=PlanOptions.window_stages)
+    ap.add_argument("--repeat", type=int, default=3, help="rounds, the solvers in turn (medians)")
     args = ap.parse_args()
     machine = load_machine(args.machine)
     t0 = time.perf_counter()
@@ -64,27 +85,23 @@ def main() -> int:
     print("\n| TOPP-RA solver | cycle s | gridpoints | solved | plan µs/solved gp | solver alone µs/gp "
           "| samples/s | plan + sample lines/s | peak v, a of limit |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|---|")
-    for solver in SOLVERS:  # ours, then the toppra library on the same problem
-        opts = PlanOptions(window_stages=args.window, solver=solver)
-        t_plan = t_sample = t_topp = cycle = 0.0
-        samples = gridpoints = solved = 0
-        report = new_report(machine)
-        for run in runs:
-            t0 = time.perf_counter()
-            plan = plan_run(run, machine, origin, opts, file="bench.ngc")
-            t1 = time.perf_counter()
-            for block in sample_run(plan, 1000.0, t0=cycle, report=report):
-                samples += block.t.size
-            t_sample += time.perf_counter() - t1
-            t_plan += t1 - t0
-            gridpoints += plan.gridpoints
-            solved += plan.solved_gridpoints
-            t_topp += plan.topp_seconds
-            cycle += plan.duration
-        rate = args.lines / (t_plan + t_sample)
-        print(f"| {solver} | {cycle:.6f} | {gridpoints} | {solved} | {t_plan / solved * 1e6:.1f} "
-              f"| {t_topp / solved * 1e6:.1f} | {samples / t_sample:,.0f} | {rate:,.0f} "
-              f"| {report.vel_ratio:.4f}, {report.acc_ratio:.4f} |")
+    # Untimed warm-up of both solvers (the compiled kernels load from numba's cache on first use, once
+    # per process), then the solvers in turn, medians of --repeat rounds.
+    shortest = min(runs, key=lambda r: r.length)
+    for solver in SOLVERS:
+        list(sample_run(plan_run(shortest, machine, origin, PlanOptions(solver=solver)), 1000.0,
+                        report=new_report(machine)))
+    results: dict[str, list[dict]] = {solver: [] for solver in SOLVERS}
+    for _ in range(args.repeat):
+        for solver in SOLVERS:  # ours, then the toppra library on the same problem
+            results[solver].append(measure(runs, machine, origin, PlanOptions(window_stages=args.window,
+                                                                               solver=solver)))
+    for solver, rounds in results.items():
+        r = {k: statistics.median(x[k] for x in rounds) for k in rounds[0]}
+        rate = args.lines / (r["plan"] + r["sample"])
+        print(f"| {solver} | {r['cycle']:.6f} | {r['gridpoints']:.0f} | {r['solved']:.0f} "
+              f"| {r['plan'] / r['solved'] * 1e6:.1f} | {r['topp'] / r['solved'] * 1e6:.1f} "
+              f"| {r['samples'] / r['sample']:,.0f} | {rate:,.0f} | {r['v']:.4f}, {r['a']:.4f} |")
     return 0
 
 
