@@ -45,6 +45,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import nnls
 
 # Run as a script, this file's folder comes first on sys.path, where benchmarks/mcap.py would shadow the
 # mcap package: take the folder off and put the repository on.
@@ -162,15 +163,20 @@ def runs_of(path: Path, machine: Machine):
             yield item
 
 
-def plan_total(path: Path, machine: Machine, origin: np.ndarray, planner: str, opts: PlanOptions) -> float:
-    """Summed run durations (s) of ``planner`` ("ours" or "cartesian") over the program."""
+def plan_total(path: Path, machine: Machine, origin: np.ndarray, planner: str, opts: PlanOptions,
+               counts: dict | None = None) -> float:
+    """Summed run durations (s) of ``planner`` ("ours" or "cartesian") over the program; ``counts``
+    gets the gridpoints of our plans."""
     total = 0.0
     if planner == "cartesian":
         cart, vcap = cartesian_twin(machine)
         weights = pose_weights(machine)
     for run in runs_of(path, machine):
         if planner == "ours":
-            total += plan_run(run, _with_tool(machine, run, {}), origin, opts, file=str(path)).duration
+            plan = plan_run(run, _with_tool(machine, run, {}), origin, opts, file=str(path))
+            total += plan.duration
+            if counts is not None:
+                counts["gridpoints"] = counts.get("gridpoints", 0) + plan.gridpoints
         else:
             space = JointSpace(SpeedCappedRun(run, vcap, weights), cart, origin)
             total += plan_grid(space, run_gridpoints(space, opts), opts, str(path)).duration
@@ -293,7 +299,9 @@ def main(argv: list[str] | None = None) -> int:
         origin = machine_origin(m, origin_xyz)
         row = {"label": label, "machine": mname, "axes": len(m.axes)}
         if (label, path, mname, fit) in programs:
-            row["ours"] = attempt(plan_total, path, m, origin, "ours", base)
+            counts: dict = {}
+            row["ours"] = attempt(plan_total, path, m, origin, "ours", base, counts)
+            row["gridpoints"] = counts.get("gridpoints")
             row["fine"] = attempt(plan_total, path, m, origin, "ours", fine)
             row["cart"] = attempt(plan_total, path, m, origin, "cartesian", base)
             row["ours_fast"] = attempt(plan_total, path, m, origin, "ours", fast)
@@ -367,19 +375,24 @@ def render(rows: list[dict], mem: list, fine: float, fast: float, imports: float
         f"Cartesian / ours {med(r5)} on 4-5-axis work as programmed, {med(r5f)} at x{fast:g} feed "
         f"(target >= 1.5); on 3-axis work {med(r3)} and {med(r3f)}." if real else "",
         "",
-        "| program | machine | lines | machining s | samples | CPU s | lines per CPU s "
-        "| machining s per CPU s | lines per wall s, one planner per CPU |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "| program | machine | lines | machining s | samples per line | gridpoints per line | CPU s "
+        "| lines per CPU s | machining s per CPU s | lines per wall s, one planner per CPU |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     groups: dict[str, list[dict]] = {"sample programs": [], "corpus CAM programs": []}
+    fit: list[tuple[int, int, int, float]] = []
     for r in rows:
         e = r["e2e"] if isinstance(r["e2e"], dict) else None
         if e is None:
-            out.append(f"| {r['label']} | {r['machine']} | - | - | - | - | fails | fails | fails |")
+            out.append(f"| {r['label']} | {r['machine']} | - | - | - | - | - | fails | fails | fails |")
             continue
         group = "corpus CAM programs" if r["label"].startswith(("cam", "large")) else "sample programs"
         groups[group].append(e)
-        out.append(f"| {r['label']} | {r['machine']} | {e['lines']} | {e['cycle']:.1f} | {e['samples']} "
+        grid = r.get("gridpoints")
+        if grid:
+            fit.append((grid, e["samples"], e["lines"], e["cpu"]))
+        out.append(f"| {r['label']} | {r['machine']} | {e['lines']} | {e['cycle']:.1f} "
+                   f"| {e['samples'] / e['lines']:.1f} | {cell(grid and grid / e['lines'], '.1f')} "
                    f"| {e['cpu']:.2f} | {e['lines_per_s']:.0f} | {e['realtime']:.1f} "
                    f"| {e['wall_lines_per_s']:.0f} ({e['wall_jobs']}) |")
     out.append("")
@@ -392,6 +405,15 @@ def render(rows: list[dict], mem: list, fine: float, fast: float, imports: float
                        f"(target >= 10 000), {wall} per wall s with one planner per CPU, {speed} "
                        f"machining s per CPU s at 1 kHz; all together {lines / cpu:.0f} lines and "
                        f"{cycle / cpu:.1f} machining s per CPU s.")
+    if len(fit) >= 8:
+        # Where the time goes: CPU s ~ a·gridpoints + b·samples + c·lines (a, b, c >= 0), fitted over the
+        # programs with relative residuals (each program weighs the same).
+        g, smp, lines, cpu = (np.array(col, dtype=float) for col in zip(*fit, strict=True))
+        (a, b, c), _ = nnls(np.column_stack([g, smp, lines]) / cpu[:, None], np.ones_like(cpu))
+        out.append(f"Cost model (non-negative fit over {len(fit)} programs): CPU s = {a * 1e6:.1f} µs per "
+                   f"final gridpoint + {b * 1e6:.2f} µs per sample + {c * 1e6:.1f} µs per line, so "
+                   f"lines per CPU s = 10⁶ / ({a * 1e6:.1f}·gridpoints per line + {b * 1e6:.2f}·samples per "
+                   f"line + {c * 1e6:.1f}); 10 000 lines/s needs that sum under 100.")
     out.append(f"Import of the pipeline, once per process and not counted above: {imports:.2f} CPU s.")
     if failures:
         out += ["", "Failures:", *failures]
