@@ -18,8 +18,7 @@ RUN pip install -c constraints.txt ".[distributed]" \
 
 USER modpkm
 # Compile the planner's numba kernels once, into the user's cache (the package folder is read-only).
-RUN python -c "import numpy as np; from modpkm_cnc.planning.topp import solve_stages; \
-solve_stages(np.linspace(0, 1, 3), np.ones((3, 1)), np.zeros((3, 1)), np.ones(1), np.ones(3), 0.0)"
+RUN python -c "from modpkm_cnc.planning.kernels import warm; warm()"
 VOLUME /data
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s \

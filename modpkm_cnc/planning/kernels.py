@@ -134,3 +134,10 @@ def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0:
     """The compiled passes on C-contiguous float64 copies of the arrays (one compiled signature)."""
     arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (s, dq, ddq, dq_left, ddq_left, amax, xcap))
     return _jit(_stage_passes)(*arrays, float(xcap_max), float(x0))
+
+
+def warm() -> None:
+    """Load (or compile) the kernels now: a process about to fork planners does it once for all."""
+    s = np.array([0.0, 1.0])
+    ones = np.ones((2, 1))
+    stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)

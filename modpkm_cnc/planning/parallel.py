@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from modpkm_cnc.planning import kernels
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
 from modpkm_cnc.planning.window import plan_run
@@ -59,10 +60,11 @@ def local_executor(processes: int) -> Executor:
     the children inherit the loaded planner), from a fork server otherwise (forking a threaded process
     can copy a held lock)."""
     if threading.active_count() == 1:
+        kernels.warm()  # loading the compiled kernels costs ~0.4 s: once here, not in every child
         ctx = multiprocessing.get_context("fork")
     else:
         ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["modpkm_cnc.planning.parallel"])
+        ctx.set_forkserver_preload(["modpkm_cnc.planning.parallel", "modpkm_cnc.planning.warm_kernels"])
     return ProcessPoolExecutor(processes, mp_context=ctx)
 
 
