@@ -3,11 +3,13 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-from modpkm_cnc.path.pieces import CircLin, circlin_eval, quintic_eval
+from modpkm_cnc.path.kernels import run_jet
+from modpkm_cnc.path.pieces import CircLin
 
 KIND_NAMES = ("line", "arc", "helix", "rotary", "blend")
 LINE, ARC, HELIX, ROTARY, BLEND = range(5)
@@ -87,37 +89,22 @@ class Run:
 
         s is clipped to [0, length].
         """
-        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
-        i = self.piece_index(s)
-        u = s - self.breaks[i]
-        out = np.empty((s.size, len(self.axes)))
-        isb = self.codes[i] == BLEND
-        if (~isb).any():
-            j = self.sub[i[~isb]]
-            out[~isb] = circlin_eval(self.circlin.take(j), u[~isb], order)
-        if isb.any():
-            j = self.sub[i[isb]]
-            out[isb] = quintic_eval(self.blend_coef[j], self.blend_T[j], u[isb], order)
-        return out
+        if order not in (0, 1, 2):
+            raise ValueError(f"order must be 0, 1 or 2, not {order}")
+        return self.evaluate_jet(s)[order]
 
     def evaluate_jet(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``evaluate(s, k)`` for k = 0, 1, 2 at once (the piece look-up is shared), each (n, naxes)."""
-        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
-        i = self.piece_index(s)
-        u = s - self.breaks[i]
-        out = tuple(np.empty((s.size, len(self.axes))) for _ in range(3))
-        isb = self.codes[i] == BLEND
-        lin = ~isb
-        if lin.any():
-            c, ul = self.circlin.take(self.sub[i[lin]]), u[lin]
-            for order, o in enumerate(out):
-                o[lin] = circlin_eval(c, ul, order)
-        if isb.any():
-            j, ub = self.sub[i[isb]], u[isb]
-            coef, T = self.blend_coef[j], self.blend_T[j]
-            for order, o in enumerate(out):
-                o[isb] = quintic_eval(coef, T, ub, order)
-        return out
+        """``evaluate(s, k)`` for k = 0, 1, 2 at once, each (n, naxes) (compiled, :mod:`.kernels`)."""
+        return run_jet(np.atleast_1d(np.asarray(s, dtype=float)), self.kernel_arrays)
+
+    @functools.cached_property
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """The pieces as the compiled evaluation takes them (contiguous, one dtype per field)."""
+        c = self.circlin
+        f8, i8 = np.float64, np.int64
+        return tuple(np.ascontiguousarray(a, dtype=d) for a, d in (
+            (self.breaks, f8), (self.codes, i8), (self.sub, i8), (c.P0, f8), (c.D, f8), (c.R, f8),
+            (c.th0, f8), (c.om, f8), (c.a1, i8), (c.a2, i8), (self.blend_coef, f8), (self.blend_T, f8)))
 
     def speed_limit(self, s: np.ndarray, tangent: np.ndarray | None = None) -> np.ndarray:
         """Largest path speed ds/dt (parameter units per second, n,) the programmed feed allows at s.

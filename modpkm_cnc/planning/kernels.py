@@ -1,26 +1,15 @@
-"""Compiled scalar kernels of the planning core (numba).
+"""Compiled scalar kernels of the planning core (:mod:`modpkm_cnc.jit`).
 
 TOPP-RA's passes are recursions over the stages, one scalar step per stage: in numpy they are Python
 loops (~5 µs a stage with their row set-up), compiled they cost ~0.2 µs, the same arithmetic in the same
-order, so the results are the same to the last bit. Compiled on first use and cached beside this file
-(or in numba's user cache when this folder is read-only).
+order, so the results are the same to the last bit.
 """
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
-
-@functools.cache
-def _jit(fn):
-    import numba  # imported on first use: the interpreter and the service need none of it
-
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # no writable cache location at all: compile in every process
-        return numba.njit(nogil=True)(fn)
+from modpkm_cnc.jit import compiled
 
 
 def _stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max, x0):  # pragma: no cover (compiled)
@@ -133,7 +122,7 @@ def _stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max, x0):  # p
 def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0: float):
     """The compiled passes on C-contiguous float64 copies of the arrays (one compiled signature)."""
     arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (s, dq, ddq, dq_left, ddq_left, amax, xcap))
-    return _jit(_stage_passes)(*arrays, float(xcap_max), float(x0))
+    return compiled(_stage_passes)(*arrays, float(xcap_max), float(x0))
 
 
 def warm() -> None:

@@ -1,0 +1,65 @@
+"""The pose of a run and its first two derivatives at many path parameters, compiled
+(:mod:`modpkm_cnc.jit`): the planner's checks and the servo-rate sampler evaluate the path at every
+check point and sample, where numpy's per-piece-family gathers cost more than the formulas. Same
+formulas and operation order as :func:`~modpkm_cnc.path.pieces.circlin_eval` and
+:func:`~modpkm_cnc.path.pieces.quintic_eval` (bit for bit on lines and blends; libm's sin/cos may differ
+from numpy's in the last place on arcs)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from modpkm_cnc.jit import compiled
+
+BLEND = 4  # path.run.BLEND (not imported: run.py imports this module)
+
+
+def _run_jet(s, breaks, codes, sub, P0, D, R, th0, om, a1, a2, coef, T):  # pragma: no cover (compiled)
+    n, k, na = s.size, codes.size, P0.shape[1]
+    length = breaks[k]
+    x0, d1, d2 = np.empty((n, na)), np.empty((n, na)), np.empty((n, na))
+    for p in range(n):
+        sp = min(max(s[p], 0.0), length)
+        i = min(max(np.searchsorted(breaks, sp, side="right") - 1, 0), k - 1)
+        u = sp - breaks[i]
+        j = sub[i]
+        if codes[i] == BLEND:
+            Tj = T[j]
+            t = u / Tj
+            for a in range(na):
+                v = coef[j, 5, a]
+                for m in range(4, -1, -1):
+                    v = v * t + coef[j, m, a]
+                x0[p, a] = v
+                v = coef[j, 5, a] * 5.0
+                for m in range(3, -1, -1):
+                    v = v * t + coef[j, m + 1, a] * (m + 1.0)
+                d1[p, a] = v / Tj
+                v = coef[j, 5, a] * 20.0
+                v = v * t + coef[j, 4, a] * 12.0
+                v = v * t + coef[j, 3, a] * 6.0
+                v = v * t + coef[j, 2, a] * 2.0
+                d2[p, a] = v / (Tj * Tj)
+        else:
+            phi = th0[j] + om[j] * u
+            for a in range(na):
+                x0[p, a] = P0[j, a] + D[j, a] * u
+                d1[p, a] = D[j, a]
+                d2[p, a] = 0.0
+            r, w = R[j], om[j]
+            c, sn = math.cos(phi), math.sin(phi)
+            x0[p, a1[j]] += r * (c - math.cos(th0[j]))
+            x0[p, a2[j]] += r * (sn - math.sin(th0[j]))
+            d1[p, a1[j]] += -r * w * sn
+            d1[p, a2[j]] += r * w * c
+            d2[p, a1[j]] += -r * (w * w) * c
+            d2[p, a2[j]] += -r * (w * w) * sn
+    return x0, d1, d2
+
+
+def run_jet(s: np.ndarray, arrays: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pose, d/ds, d²/ds²) (n, naxes) at ``s`` (n,), clipped to the run; ``arrays`` from
+    :meth:`~modpkm_cnc.path.run.Run.kernel_arrays`."""
+    return compiled(_run_jet)(np.ascontiguousarray(s, dtype=np.float64), *arrays)

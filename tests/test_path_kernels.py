@@ -1,0 +1,74 @@
+"""The compiled path evaluation (path/kernels.py) against the numpy piece formulas (path/pieces.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modpkm_cnc.interpreter import interpret
+from modpkm_cnc.kinematics import load_machine
+from modpkm_cnc.path import PathOptions, Run, build_path
+from modpkm_cnc.path.pieces import circlin_eval, quintic_eval
+from modpkm_cnc.path.run import ARC, BLEND, HELIX
+
+SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
+ARCS = """G21 G90 G17 G64 P0.02 F1500
+G0 X0 Y0 Z0
+G1 X10 Y0
+G2 X20 Y10 I0 J10
+G3 X30 Y20 Z-2 I10 J0
+G18 G2 X40 Z-2 I5 K0
+G19 G3 Y30 Z3 J5 K2.5
+G17 G1 X0 Y0 Z0
+M2
+"""
+
+
+def reference(run: Run, s: np.ndarray, order: int) -> np.ndarray:
+    sc = np.clip(s, 0.0, run.length)
+    i = run.piece_index(sc)
+    u = sc - run.breaks[i]
+    blend = run.codes[i] == BLEND
+    out = np.empty((s.size, len(run.axes)))
+    out[~blend] = circlin_eval(run.circlin.take(run.sub[i[~blend]]), u[~blend], order)
+    j = run.sub[i[blend]]
+    out[blend] = quintic_eval(run.blend_coef[j], run.blend_T[j], u[blend], order)
+    return out
+
+
+def runs(program: str, machine: str, text: str | None = None) -> list[Run]:
+    m = load_machine(machine)
+    opts = PathOptions(path_tolerance=m.path_tolerance, orientation_tolerance=m.orientation_tolerance)
+    items = build_path(interpret(program, text=text), axes=m.axes, options=opts)
+    return [r for r in items if isinstance(r, Run)]
+
+
+@pytest.mark.parametrize(("program", "machine", "text"), [
+    (str(SAMPLES / "contour3.ngc"), "biglide3", None), (str(SAMPLES / "simultaneous5.ngc"), "biglide5", None),
+    (str(SAMPLES / "simultaneous4.ngc"), "biglide4", None), ("arcs.ngc", "biglide3", ARCS),
+])
+def test_compiled_jet_is_the_piece_formulas(program, machine, text):
+    found = runs(program, machine, text)
+    codes = np.concatenate([r.codes for r in found])
+    assert (codes == BLEND).any() and (codes != BLEND).any()
+    if text is not None:
+        assert np.isin(codes, (ARC, HELIX)).any()
+    rng = np.random.default_rng(7)
+    for run in found:
+        # random points, every break, and points outside the run (clipped to its ends)
+        s = np.concatenate([rng.uniform(-1.0, run.length + 1.0, 2000), run.breaks, [-5.0, run.length + 5.0]])
+        jet = run.evaluate_jet(s)
+        blend = run.codes[run.piece_index(np.clip(s, 0, run.length))] == BLEND
+        for order in range(3):
+            ref = reference(run, s, order)
+            assert np.array_equal(jet[order][blend], ref[blend])  # same operations, same bits
+            np.testing.assert_allclose(jet[order], ref, rtol=1e-13, atol=1e-12)  # libm vs numpy sin/cos
+            assert np.array_equal(run.evaluate(s, order), jet[order])
+
+
+def test_evaluate_rejects_a_third_derivative():
+    (run, *_) = runs(str(SAMPLES / "contour3.ngc"), "biglide3")
+    with pytest.raises(ValueError, match="order must be 0, 1 or 2"):
+        run.evaluate(np.zeros(1), 3)
