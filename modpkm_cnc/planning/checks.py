@@ -175,18 +175,12 @@ def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
     return sp, x
 
 
-def _stage_joint_ratios(space, s0, ds, sd0, sdd, vmax, amax, points: int, clustered: bool = False,
-                        derivs=None) -> np.ndarray:
-    n = s0.size
-    sp, x = _interior_of(s0, ds, sd0, sdd, points, clustered)
-    u = np.repeat(sdd, points)
-    if derivs is None:
-        _, dq, ddq = space.derivatives(sp)
-    else:
-        dq, ddq = derivs(sp)
+def _ratios_at(x, u, dq, ddq, vmax, amax, points: int) -> np.ndarray:
+    """Worst ratio per stage from ṡ² ``x``, s̈ ``u`` (n·points,) and dq/ds, d²q/ds² (n·points, nj) at
+    ``points`` interior points of each of n stages."""
     vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
     acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
-    return np.maximum(vel, acc).max(axis=1).reshape(n, points).max(axis=1)
+    return np.maximum(vel, acc).max(axis=1).reshape(-1, points).max(axis=1)
 
 
 def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
@@ -213,24 +207,36 @@ def stage_ratios(
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
     on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
-    replaces ``space.derivatives`` (a :class:`PointCache`: it is warmed in one call). ``todo`` (N,)
+    replaces ``space.derivatives`` (e.g. a :class:`PointCache`). ``todo`` (N,)
     bool: only these stages are checked, the others get 0.
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
     s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
     at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
-    if derivs is not None and ends is not None:
-        # Warm a cache with the dense points of the stages already close at their gridpoints too: one
-        # kinematics call instead of two (a call costs as much as a few hundred points).
-        pre = np.flatnonzero(at_ends > near)
-        derivs(np.concatenate([_interior_of(s0, ds, sd0, u, points)[0],
-                               _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)[0]]))
-    j = _stage_joint_ratios(space, s0, ds, sd0, u, vmax, amax, points, derivs=derivs)
-    close = np.flatnonzero(np.maximum(j, at_ends) > near)
+    if derivs is None:
+        def derivs(sp):
+            return space.derivatives(sp)[1:]
+    # The dense points of the stages already close at their gridpoints come along with everyone's
+    # sparse points: one kinematics call instead of two (a call costs as much as a few hundred points).
+    pre = np.flatnonzero(at_ends > near)
+    sp, x = _interior_of(s0, ds, sd0, u, points)
+    sp_pre, x_pre = _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)
+    dq, ddq = derivs(np.concatenate([sp, sp_pre]))
+    m = sp.size
+    j = _ratios_at(x, np.repeat(u, points), dq[:m], ddq[:m], vmax, amax, points)
+    close = np.flatnonzero(np.maximum(j, at_ends) > near)  # pre and those the sparse points found
     if close.size:
-        dense = _stage_joint_ratios(space, s0[close], ds[close], sd0[close], u[close], vmax, amax,
-                                    near_points, clustered=True, derivs=derivs)
+        dense = np.empty(close.size)
+        was_pre = np.isin(close, pre)
+        dense[was_pre] = _ratios_at(x_pre, np.repeat(u[pre], near_points), dq[m:], ddq[m:], vmax, amax,
+                                    near_points)
+        more = close[~was_pre]
+        if more.size:
+            sp_more, x_more = _interior_of(s0[more], ds[more], sd0[more], u[more], near_points, True)
+            dq_more, ddq_more = derivs(sp_more)
+            dense[~was_pre] = _ratios_at(x_more, np.repeat(u[more], near_points), dq_more, ddq_more, vmax,
+                                         amax, near_points)
         j[close] = np.maximum(j[close], dense)
     sp, x = _interior_of(s0, ds, sd0, u, feed_points)
     joint, feed = np.zeros(n), np.zeros(n)
