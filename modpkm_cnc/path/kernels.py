@@ -62,4 +62,4 @@ def _run_jet(s, breaks, codes, sub, P0, D, R, th0, om, a1, a2, coef, T):  # prag
 def run_jet(s: np.ndarray, arrays: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(pose, d/ds, d²/ds²) (n, naxes) at ``s`` (n,), clipped to the run; ``arrays`` from
     :meth:`~modpkm_cnc.path.run.Run.kernel_arrays`."""
-    return compiled(_run_jet)(np.ascontiguousarray(s, dtype=np.float64), *arrays)
+    return compiled(_run_jet)(np.require(s, np.float64, ("C", "W")), *arrays)

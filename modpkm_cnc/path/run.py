@@ -99,10 +99,11 @@ class Run:
 
     @functools.cached_property
     def kernel_arrays(self) -> tuple[np.ndarray, ...]:
-        """The pieces as the compiled evaluation takes them (contiguous, one dtype per field)."""
+        """The pieces as the compiled evaluation takes them (contiguous, writable, one dtype per field:
+        one compiled signature)."""
         c = self.circlin
         f8, i8 = np.float64, np.int64
-        return tuple(np.ascontiguousarray(a, dtype=d) for a, d in (
+        return tuple(np.require(a, d, ("C", "W")) for a, d in (
             (self.breaks, f8), (self.codes, i8), (self.sub, i8), (c.P0, f8), (c.D, f8), (c.R, f8),
             (c.th0, f8), (c.om, f8), (c.a1, i8), (c.a2, i8), (self.blend_coef, f8), (self.blend_T, f8)))
 

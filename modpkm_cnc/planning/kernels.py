@@ -120,13 +120,22 @@ def _stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max, x0):  # p
 
 
 def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0: float):
-    """The compiled passes on C-contiguous float64 copies of the arrays (one compiled signature)."""
-    arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (s, dq, ddq, dq_left, ddq_left, amax, xcap))
+    """The compiled passes on C-contiguous, writable float64 arrays (one compiled signature: numba types
+    a read-only array apart)."""
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (s, dq, ddq, dq_left, ddq_left, amax, xcap))
     return compiled(_stage_passes)(*arrays, float(xcap_max), float(x0))
 
 
 def warm() -> None:
-    """Load (or compile) the kernels now: a process about to fork planners does it once for all."""
+    """Load (or compile) the planner's kernels now, these and the path's: a process about to fork
+    planners does it once for all of them."""
+    from modpkm_cnc.interpreter.moves import Move
+    from modpkm_cnc.path import PathOptions, Run, build_path
+
     s = np.array([0.0, 1.0])
     ones = np.ones((2, 1))
     stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)
+    moves = [Move(line=1, kind="feed", end=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), axes=frozenset("X"), feed=60.0)]
+    for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
+        if isinstance(item, Run):
+            item.evaluate_jet(s)
