@@ -20,7 +20,7 @@ import numpy as np
 
 from modpkm_cnc.errors import ConditioningError, KinematicsError, MachineFileError
 
-from . import analysis, biglide, model, orthoglide
+from . import analysis, biglide, kernels, model, orthoglide
 from .analysis import Conditioning
 from .rotation import KINDS as ROTATION_KINDS
 
@@ -92,10 +92,12 @@ class Machine:
         all in pose units (mm, deg): the exact chain rule through the leg equation."""
         n = len(self.axes)
         x, x1, x2 = _as_2d(poses, n, "poses"), _as_2d(d1, n, "d1"), _as_2d(d2, n, "d2")
-        q, _ = model.inverse(self.geometry, x, x1, x2)
+        q, dq, ddq, disc = kernels.inverse_jet(self.geometry, x, x1, x2)
+        if not np.all(disc >= 0.0):  # out of reach somewhere: the model names the pose and the leg
+            model.inverse(self.geometry, x, x1, x2)
         if check:
-            self._raise(analysis.stroke_violation(self.joint_names, self.stroke, q.value))
-        return q.value, q.d1, q.d2
+            self._raise(analysis.stroke_violation(self.joint_names, self.stroke, q))
+        return q, dq, ddq
 
     def forward(self, joints: Any, seed: Any = None, check: bool = True) -> np.ndarray:
         """Tip poses (N, naxes) of joint values (N, nj). ``seed`` (N, naxes) or (naxes,) poses pick the

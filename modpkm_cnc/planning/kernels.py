@@ -127,9 +127,11 @@ def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0:
 
 
 def warm() -> None:
-    """Load (or compile) the planner's kernels now, these and the path's: a process about to fork
-    planners does it once for all of them."""
+    """Load (or compile) the kernels the planner runs (these, the path's, the kinematics'): a process
+    about to fork planners does it once for all of them."""
+    from modpkm_cnc.errors import ModpkmError
     from modpkm_cnc.interpreter.moves import Move
+    from modpkm_cnc.kinematics import list_machines, load_machine
     from modpkm_cnc.path import PathOptions, Run, build_path
 
     s = np.array([0.0, 1.0])
@@ -139,3 +141,9 @@ def warm() -> None:
     for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
         if isinstance(item, Run):
             item.evaluate_jet(s)
+    try:  # any catalog machine: the compiled signature is the same for all
+        machine = load_machine(list_machines()[0])
+    except (ModpkmError, IndexError, OSError):
+        return  # no catalog here: the planners load the kinematics kernel themselves
+    home = np.asarray(machine.geometry.home, dtype=float)[None]
+    machine.inverse_derivatives(home, 0 * home, 0 * home, check=False)
