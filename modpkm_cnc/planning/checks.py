@@ -113,50 +113,6 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-class PointCache:
-    """``fn(s)`` -> tuple of arrays (n, ...) memoised by exact path parameter (sorted keys, no Python per
-    point); e.g. dq/ds, d²q/ds² of a joint space, or the feed cap.
-
-    The planner's check evaluates the same interior points of the unchanged stages after every
-    re-solve of a window and on the next window's overlap; the value at a point does not depend on the
-    batch it is computed in.
-    """
-
-    def __init__(self, fn) -> None:
-        self.fn = fn
-        self.keys = np.zeros(0)
-        self.values: tuple[np.ndarray, ...] | None = None
-
-    def __call__(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
-        s = np.asarray(s, dtype=float)
-        idx = self._find(s)
-        miss = idx < 0
-        if miss.any():
-            new = np.unique(s[miss])
-            values = tuple(np.asarray(v) for v in self.fn(new))
-            if self.values is None:
-                self.keys, self.values = new, values
-            else:
-                pos = np.searchsorted(self.keys, new)
-                self.keys = np.insert(self.keys, pos, new)
-                self.values = tuple(np.insert(old, pos, v, axis=0) for old, v in zip(self.values, values,
-                                                                                     strict=True))
-            idx = self._find(s)
-        return tuple(v[idx] for v in self.values)
-
-    def drop_below(self, s0: float) -> None:
-        """Forget the points before ``s0`` (a windowed planner never checks them again, bar backtracks)."""
-        if self.values is not None:
-            k = int(np.searchsorted(self.keys, s0))
-            self.keys, self.values = self.keys[k:], tuple(v[k:] for v in self.values)
-
-    def _find(self, s: np.ndarray) -> np.ndarray:
-        if self.keys.size == 0:
-            return np.full(s.shape, -1, dtype=np.int64)
-        idx = np.minimum(np.searchsorted(self.keys, s), self.keys.size - 1)
-        return np.where(self.keys[idx] == s, idx, -1)
-
-
 def _fractions(points: int, clustered: bool) -> np.ndarray:
     k = np.arange(1, points + 1)
     return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
@@ -198,7 +154,7 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
     amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
-    near_points: int = 9, ends: tuple | None = None, derivs=None, todo: np.ndarray | None = None,
+    near_points: int = 9, ends: tuple | None = None, todo: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
@@ -206,17 +162,17 @@ def stage_ratios(
     at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
     starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
-    on rapids); it can vary fast inside a blend, so it gets more points. ``derivs(s)`` -> (dq, ddq)
-    replaces ``space.derivatives`` (e.g. a :class:`PointCache`). ``todo`` (N,)
+    on rapids); it can vary fast inside a blend, so it gets more points. ``todo`` (N,)
     bool: only these stages are checked, the others get 0.
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
     s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
     at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
-    if derivs is None:
-        def derivs(sp):
-            return space.derivatives(sp)[1:]
+
+    def derivs(sp):
+        return space.derivatives(sp)[1:]
+
     # The dense points of the stages already close at their gridpoints come along with everyone's
     # sparse points: one kinematics call instead of two (a call costs as much as a few hundred points).
     pre = np.flatnonzero(at_ends > near)

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from modpkm_cnc.planning.checks import (
-    PointCache,
     check_corners,
     check_poses,
     fail,
@@ -264,8 +263,6 @@ class _Planner:
         self.solves = self.solved = 0
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
-        self.derivs = PointCache(lambda s: space.derivatives(s)[1:])
-        self.feeds = PointCache(lambda s: (self.feed_cap(s),))
         self.checked = _CheckMemo()
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
@@ -279,7 +276,7 @@ class _Planner:
         the refinement, which loses less time there."""
         f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
         inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
-        c2 = self.feeds(inside)[0].reshape(-1, FEED_POINTS) ** 2
+        c2 = self.feed_cap(inside).reshape(-1, FEED_POINTS) ** 2
         x = w.feed**2
         with np.errstate(invalid="ignore"):
             chord = x[:-1, None] * (1 - f) + x[1:, None] * f
@@ -298,10 +295,6 @@ class _Planner:
         check. Returns the refined window, ṡ, s̈ and the index up to which ṡ is free of the stop at
         the window's end (:func:`solve_stages`)."""
         opts, space = self.opts, self.space
-        # Re-solves, and the next window on the look-ahead, check unchanged stages at the same points.
-        derivs = self.derivs
-        derivs.drop_below(w.s[0])
-        self.feeds.drop_below(w.s[0])
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
             feed = self.stage_feed(w) * (1 - opts.feed_margin) * w.tight
@@ -324,8 +317,8 @@ class _Planner:
             # window, they would cost it a re-solve and often a backtrack into this commit.
             todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       lambda s: self.feeds(s)[0], opts.check_points_per_stage, FEED_POINTS,
-                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), derivs=derivs, todo=todo)
+                                       self.feed_cap, opts.check_points_per_stage, FEED_POINTS,
+                                       ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), todo=todo)
             joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
             self.checked.store(w.s, sd, sdd, joint, feed)
             ratios_all = np.maximum(joint / self.target, feed / self.feed_target)
