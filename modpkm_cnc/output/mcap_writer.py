@@ -18,7 +18,7 @@ file is removed and a pre-existing ``path`` is left untouched.
 
 from __future__ import annotations
 
-import base64
+import binascii
 import json
 import os
 import tempfile
@@ -75,8 +75,16 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
-def _b64(a: np.ndarray) -> str:
-    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
+def _b64(a: np.ndarray) -> bytes:
+    return binascii.b2a_base64(np.ascontiguousarray(a, dtype="<f8"), newline=False)
+
+
+# A batch message is json.dumps of the documented dict (default separators, keys in this order),
+# written as a bytes template: base64 text needs no JSON escaping, and json.dumps of the four long
+# strings cost twice the base64 encoding itself (tests/test_output_speed.py keeps the dict as the
+# reference).
+_BATCH = (b'{"timestamp": {"sec": %d, "nsec": %d}, "first_index": %d, "count": %d, "joint_names": %s, '
+          b'"t": "%s", "q": "%s", "qd": "%s", "qdd": "%s"}')
 
 
 def _strings(d: Mapping[str, object]) -> dict[str, str]:
@@ -98,6 +106,7 @@ class JointStreamWriter:
     ) -> None:
         self.path = Path(path)
         self.joint_names = list(joint_names)
+        self._names = json.dumps(self.joint_names).encode()
         self.batch_size = int(batch_size)
         self.samples = 0
         self._finished = False
@@ -156,15 +165,11 @@ class JointStreamWriter:
         for i in range(0, n, self.batch_size):
             sl = slice(i, i + self.batch_size)
             ns = round(float(t[i]) * 1e9)
-            msg = {
-                "timestamp": {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000},
-                "first_index": self.samples,
-                "count": len(t[sl]),
-                "joint_names": self.joint_names,
-                "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl]),
-            }
-            self._writer.add_message(self._channel, ns, json.dumps(msg).encode(), ns, self.samples)
-            self.samples += len(t[sl])
+            count = len(t[sl])
+            data = _BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, self.samples, count, self._names,
+                             _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl]))
+            self._writer.add_message(self._channel, ns, data, ns, self.samples)
+            self.samples += count
 
     def finish(self, summary: Mapping[str, object] | None = None) -> Path:
         """Write ``summary`` as metadata, close the file and move it into place; returns the path."""

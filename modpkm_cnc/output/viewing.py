@@ -24,6 +24,7 @@ import functools
 import json
 import os
 import zlib
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -80,9 +81,11 @@ def _fields(keys: str) -> str:
 # repr): written as %-templates so that a block of messages is one format operation, not a json.dumps
 # of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference).
 _STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
-_POSE = _STAMP + f'"frame_id": {_literal(FRAME)}, "pose": {{"position": %s, "orientation": %s}}}}'
-_TF = (_STAMP + f'"parent_frame_id": {_literal(FRAME)}, "child_frame_id": {_literal(TOOL_FRAME)}, '
-       '"translation": %s, "rotation": %s}')
+# /tool_pose and /tf after their stamp, around the position and orientation texts (f-strings: a
+# %-template costs more per %s than the whole f-string)
+_POSE_FRAME = f'"frame_id": {json.dumps(FRAME)}, "pose": {{"position": '
+_TF_FRAMES = (f'"parent_frame_id": {json.dumps(FRAME)}, "child_frame_id": {json.dumps(TOOL_FRAME)}, '
+              '"translation": ')
 _POINT = "{" + _fields("xyz") + "}"
 _QUATERNION = "{" + _fields("xyzw") + "}"
 _LOG = _STAMP + '"level": %d, "message": %s, "name": %s, "file": %s, "line": %d}'
@@ -96,6 +99,16 @@ def _format(template: str, rows: Sequence) -> list[str]:
     flat = np.asarray(rows, dtype=float).ravel().tolist() if isinstance(rows, np.ndarray) else \
         [v for row in rows for v in row]
     return ((template + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+
+
+def _format_changes(template: str, rows: np.ndarray) -> list[str]:
+    """:func:`_format` of ``rows`` (n, conversions) with a row equal bit for bit to the one before it
+    formatted only once (a 3-axis machine's tool orientation never changes; float repr dominates)."""
+    bits = np.ascontiguousarray(rows, dtype=float).view(np.int64)
+    new = np.ones(len(rows), dtype=bool)
+    new[1:] = (bits[1:] != bits[:-1]).any(axis=1)
+    texts = _format(template, rows[new])
+    return texts if new.all() else [texts[i] for i in (np.cumsum(new) - 1).tolist()]
 
 
 def _seconds(ns: np.ndarray) -> tuple[list[int], list[int]]:
@@ -154,13 +167,13 @@ class ViewingChannels:
     def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
         """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
         data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
-        channels = [self._channels[topic] for topic in topics]
-        seqs = [self._seq[topic] for topic in topics]
-        add = self.writer.add_message
-        for i, stamp in enumerate(ns.tolist()):
-            for j, channel in enumerate(channels):
-                add(channel, stamp, data[i * len(channels) + j], stamp, seqs[j] + i)
-        for topic, seq in zip(topics, seqs, strict=True):
+        first = np.array([self._seq[topic] for topic in topics])
+        seqs = (first + np.arange(len(ns))[:, None]).ravel().tolist()
+        stamps = np.repeat(ns, len(topics)).tolist()
+        channels = [self._channels[topic] for topic in topics] * len(ns)
+        # one add_message per message (the writer's public API), called from map: no Python loop
+        deque(map(self.writer.add_message, channels, stamps, data, stamps, seqs), maxlen=0)
+        for topic, seq in zip(topics, first.tolist(), strict=True):
             self._seq[topic] = seq + len(ns)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
@@ -183,10 +196,14 @@ class ViewingChannels:
 
     def _poses(self, ns: np.ndarray, poses: np.ndarray) -> None:
         # the position and orientation texts are the same in both messages: formatted once
-        values = _format(_POINT + "\n" + _QUATERNION,
-                         np.hstack([tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]))
-        rows = [(s, n, p, r) * 2 for s, n, p, r in zip(*_seconds(ns), values[::2], values[1::2], strict=True)]
-        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _format(_POSE + "\n" + _TF, rows))
+        points = _format_changes(_POINT, tip_positions(poses, self.axes))
+        rotations = _format_changes(_QUATERNION, tool_quaternions(poses, self.axes))
+        texts: list[str] = []
+        for sec, nsec, xyz, rot in zip(*_seconds(ns), points, rotations, strict=True):
+            stamp = f'{{"timestamp": {{"sec": {sec}, "nsec": {nsec}}}, '
+            texts += (f'{stamp}{_POSE_FRAME}{xyz}, "orientation": {rot}}}}}',
+                      f'{stamp}{_TF_FRAMES}{xyz}, "rotation": {rot}}}')
+        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, texts)
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
