@@ -211,19 +211,28 @@ class ViewingChannels:
         lines = np.asarray(lines, dtype=int)
         if lines.size == 0:
             return
-        for i in np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0):
-            line = int(lines[i])
-            text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
-            self.log(float(t[i]), text or f"line {line}", name="gcode", line=line)
+        changes = np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0)
         self._last_line = int(lines[-1])
+        if changes.size == 0:
+            return
+        ns = _stamps(np.asarray(t)[changes])
+        texts = [self._log_text(sec, nsec, "info", self._line_text(line), "gcode", line)
+                 for sec, nsec, line in zip(*_seconds(ns), lines[changes].tolist(), strict=True)]
+        self._add([LOG_TOPIC], ns, texts)
+
+    def _line_text(self, line: int) -> str:
+        text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
+        return text or f"line {line}"
+
+    def _log_text(self, sec: int, nsec: int, level: str, message: str, name: str, line: int) -> str:
+        return _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
+                       json.dumps(self.program), int(line))
 
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
         stamp = _ns(t)
-        sec, nsec = divmod(stamp, 1_000_000_000)
-        text = _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
-                       json.dumps(self.program), int(line))
-        self._add([LOG_TOPIC], np.array([stamp]), [text])
+        self._add([LOG_TOPIC], np.array([stamp]), [self._log_text(*divmod(stamp, 1_000_000_000), level,
+                                                                  message, name, line)])
 
     def add_path(self, poses: np.ndarray) -> None:
         """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""

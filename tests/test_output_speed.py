@@ -1,0 +1,182 @@
+"""The fast output side of ``post`` writes exactly what the straightforward one does.
+
+The reference is the documented dicts through ``json.dumps``, one ``Writer.add_message`` per message,
+in the order ``post`` has always written them: the joint-stream batches (base64 by ``base64``) and
+the viewing channels (joint states of a block, then tool pose and frame per kept sample, a log
+message per executed G-code line).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from modpkm_cnc.output import JointStreamWriter
+from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
+from modpkm_cnc.output.viewing import (
+    JOINT_STATES_TOPIC,
+    LOG_LEVELS,
+    LOG_TOPIC,
+    TF_TOPIC,
+    TOOL_POSE_TOPIC,
+    ViewingChannels,
+    tool_quaternions,
+)
+from modpkm_cnc.planning.post import post
+
+POST = sys.modules["modpkm_cnc.planning.post"]  # the module (the package exports the function as post)
+SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
+
+
+def _b64(a) -> str:
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
+
+
+class _PlainStream(JointStreamWriter):
+    """Batches as the documented dict through ``json.dumps``."""
+
+    def write(self, t, q, qd, qdd) -> None:
+        for i in range(0, len(t), self.batch_size):
+            sl = slice(i, i + self.batch_size)
+            ns = round(float(t[i]) * 1e9)
+            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": self.samples,
+                   "count": len(t[sl]), "joint_names": self.joint_names,
+                   "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl])}
+            self.mcap.add_message(self._channel, ns, json.dumps(msg).encode(), ns, self.samples)
+            self.samples += len(t[sl])
+
+
+def _stamp(t) -> tuple[int, dict]:
+    ns = max(0, round(float(t) * 1e9))
+    return ns, {"sec": ns // 10**9, "nsec": ns % 10**9}
+
+
+class _PlainView(ViewingChannels):
+    """The per-sample channels and the log as dicts through ``json.dumps``, one message at a time."""
+
+    def _put(self, topic, ns, msg) -> None:
+        self.writer.add_message(self._channels[topic], ns, json.dumps(msg).encode(), ns, self._seq[topic])
+        self._seq[topic] += 1
+
+    def write(self, t, q, qd, qdd, poses=None) -> None:
+        keep = [i for i in range(len(t)) if (self.samples + i) % self.step == 0]
+        self.samples += len(t)
+        for i in keep:
+            self._put(JOINT_STATES_TOPIC, _stamp(t[i])[0], {"timestamp": _stamp(t[i])[1], "joints": [
+                {"name": n, "position": float(q[i, j]) * 1e-3, "velocity": float(qd[i, j]) * 1e-3,
+                 "acceleration": float(qdd[i, j]) * 1e-3} for j, n in enumerate(self.joint_names)]})
+        if not keep:
+            return
+        poses = self.machine.forward(q[keep], check=False) if poses is None else poses[keep]
+        for i, pose in zip(keep, poses, strict=True):
+            ns, stamp = _stamp(t[i])
+            axis = dict(zip(self.axes, pose.tolist(), strict=True))
+            xyz = {c: axis.get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
+            rot = dict(zip("xyzw", tool_quaternions(pose[None], self.axes)[0].tolist(), strict=True))
+            self._put(TOOL_POSE_TOPIC, ns, {"timestamp": stamp, "frame_id": "machine",
+                                            "pose": {"position": xyz, "orientation": rot}})
+            self._put(TF_TOPIC, ns, {"timestamp": stamp, "parent_frame_id": "machine",
+                                     "child_frame_id": "tool", "translation": xyz, "rotation": rot})
+
+    def gcode_lines(self, t, lines) -> None:
+        for ti, line in zip(t, np.asarray(lines).tolist(), strict=True):
+            if line != self._last_line:
+                text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
+                self.log(ti, text or f"line {line}", name="gcode", line=line)
+            self._last_line = line
+
+    def log(self, t, message, *, level="info", name="job", line=0) -> None:
+        ns, stamp = _stamp(t)
+        self._put(LOG_TOPIC, ns, {"timestamp": stamp, "level": LOG_LEVELS[level],
+                                  "message": message, "name": name, "file": self.program, "line": line})
+
+
+def _content(path: Path) -> tuple[list, list, list]:
+    """Messages in file order, metadata less what differs between two posts, attachment data."""
+    with open(path, "rb") as f:
+        reader = make_reader(io.BytesIO(f.read()))
+    messages = [(c.topic, c.metadata, s.name if s else None, m.log_time, m.publish_time, m.sequence, m.data)
+                for s, c, m in reader.iter_messages(log_time_order=False)]
+    metadata = [(m.name, {k: v for k, v in m.metadata.items() if k not in ("compute_time_s", "output")})
+                for m in reader.iter_metadata()]
+    return messages, metadata, [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
+
+
+@pytest.mark.parametrize(("program", "machine"), [("contour3", "biglide3"), ("simultaneous5", "biglide5")])
+def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, program, machine):
+    fast = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "fast.mcap")
+    monkeypatch.setattr(POST, "JointStreamWriter", _PlainStream)
+    monkeypatch.setattr(POST, "ViewingChannels", _PlainView)
+    plain = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "plain.mcap")
+    assert fast.samples == plain.samples > 1000
+    got, want = _content(tmp_path / "fast.mcap"), _content(tmp_path / "plain.mcap")
+    topics = {m[0] for m in want[0]}
+    assert {JOINT_TOPIC, JOINT_STATES_TOPIC, TOOL_POSE_TOPIC, TF_TOPIC, LOG_TOPIC} <= topics
+    assert got == want
+
+
+@pytest.mark.parametrize("batch", [1, 7, 1000])
+def test_batches_are_json_dumps_of_the_documented_dict(tmp_path, batch):
+    """Whatever the arrays' dtype, byte order and layout; names that JSON must escape."""
+    rng = np.random.default_rng(batch)
+    names = ['q"1', "j%2", "\u00e93"]
+    n = 2345
+    t = np.arange(n) / 1000.0 + 3.0
+    q = rng.normal(0.0, 100.0, (n, 3)) * rng.choice([1.0, 0.0, -0.0], (n, 3))
+    qd = np.asfortranarray(rng.normal(size=(n, 3)))
+    qdd = rng.normal(size=(n, 3)).astype(">f8")
+    cuts = [0, 1, 999, 1500, n]
+    with JointStreamWriter(tmp_path / "a.mcap", names, 1000.0, batch_size=batch) as w:
+        for a, b in itertools.pairwise(cuts):
+            w.write(t[a:b], q[a:b], qd[a:b], qdd[a:b].astype(np.float32) if a == 999 else qdd[a:b])
+        w.finish()
+    want, index = [], 0
+    for a, b in itertools.pairwise(cuts):
+        for i in range(a, b, batch):
+            sl = slice(i, min(i + batch, b))
+            ns = round(float(t[i]) * 1e9)
+            acc = qdd[sl].astype(np.float32) if a == 999 else qdd[sl]
+            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": index,
+                   "count": sl.stop - sl.start, "joint_names": names, "t": _b64(t[sl]), "q": _b64(q[sl]),
+                   "qd": _b64(qd[sl]), "qdd": _b64(acc)}
+            want.append((ns, ns, index, json.dumps(msg).encode()))
+            index += sl.stop - sl.start
+    with open(tmp_path / "a.mcap", "rb") as f:
+        got = [(m.log_time, m.publish_time, m.sequence, m.data)
+               for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert got == want
+
+
+def _view_messages(cls, poses: np.ndarray) -> list[tuple]:
+    out = io.BytesIO()
+    w = Writer(out)
+    w.start()
+    view = cls(w, ["q1"], 1000.0, axes=("X", "Y", "Z", "A", "B"), rate=1000.0)
+    n = len(poses)
+    view.write(np.arange(n) / 1000.0, np.zeros((n, 1)), np.zeros((n, 1)), np.zeros((n, 1)), poses=poses)
+    w.finish()
+    return [(c.topic, m.log_time, m.sequence, m.data)
+            for _, c, m in make_reader(io.BytesIO(out.getvalue())).iter_messages(log_time_order=False)]
+
+
+def test_repeated_poses_are_formatted_as_each_one_alone():
+    """Runs of equal orientations and positions, and -0.0 beside 0.0 (equal, but not in text)."""
+    poses = np.zeros((7, 5))
+    poses[2:4, 3] = 10.0
+    poses[5, 4] = -0.0
+    poses[6, 0] = -0.0
+    got = _view_messages(ViewingChannels, poses)
+    assert got == _view_messages(_PlainView, poses)
+    rot = [m[3].split(b'"rotation": ')[1] for m in got if m[0] == TF_TOPIC]
+    xyz = [m[3].split(b'"translation": ')[1].split(b", \"rotation")[0] for m in got if m[0] == TF_TOPIC]
+    assert rot[0] == rot[1] == rot[4] != rot[2] == rot[3] and rot[5] != rot[4]
+    assert xyz[5] == xyz[0] != xyz[6]
