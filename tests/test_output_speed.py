@@ -20,7 +20,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from modpkm_cnc.output import JointStreamWriter
+from modpkm_cnc.output import JointStreamWriter, read_joint_stream
 from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
 from modpkm_cnc.output.viewing import (
     JOINT_STATES_TOPIC,
@@ -122,6 +122,12 @@ def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, progr
     topics = {m[0] for m in want[0]}
     assert {JOINT_TOPIC, JOINT_STATES_TOPIC, TOOL_POSE_TOPIC, TF_TOPIC, LOG_TOPIC} <= topics
     assert got == want
+    # the clock's peaks are those of every sample written, exactly (the jerk from rest at 0)
+    stream = read_joint_stream(tmp_path / "fast.mcap")
+    jerk = np.abs(np.diff(stream.qdd, axis=0, prepend=0.0)).max(axis=0) * 1000.0
+    assert [(a.velocity, a.acceleration, a.jerk) for a in fast.actuators] == list(
+        zip(np.abs(stream.qd).max(axis=0).tolist(), np.abs(stream.qdd).max(axis=0).tolist(), jerk.tolist(),
+            strict=True))
 
 
 @pytest.mark.parametrize("batch", [1, 7, 1000])
