@@ -24,7 +24,6 @@ import functools
 import json
 import os
 import zlib
-from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -167,13 +166,13 @@ class ViewingChannels:
     def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
         """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
         data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
-        first = np.array([self._seq[topic] for topic in topics])
-        seqs = (first + np.arange(len(ns))[:, None]).ravel().tolist()
-        stamps = np.repeat(ns, len(topics)).tolist()
-        channels = [self._channels[topic] for topic in topics] * len(ns)
-        # one add_message per message (the writer's public API), called from map: no Python loop
-        deque(map(self.writer.add_message, channels, stamps, data, stamps, seqs), maxlen=0)
-        for topic, seq in zip(topics, first.tolist(), strict=True):
+        channels = [self._channels[topic] for topic in topics]
+        seqs = [self._seq[topic] for topic in topics]
+        add = self.writer.add_message
+        for i, stamp in enumerate(ns.tolist()):
+            for j, channel in enumerate(channels):
+                add(channel, stamp, data[i * len(channels) + j], stamp, seqs[j] + i)
+        for topic, seq in zip(topics, seqs, strict=True):
             self._seq[topic] = seq + len(ns)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
