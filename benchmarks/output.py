@@ -3,15 +3,16 @@
     python benchmarks/output.py [--against main] [--repeat 5] [--machine biglide3] [-o FILE.md]
 
 The per-sample side of ``post`` is ``sample_run`` (servo-rate samples, post-checked), the joint
-stream (``JointStreamWriter``) and the Foxglove viewing channels (``ViewingChannels``: 50 Hz poses and
-joint states, a log message per executed G-code line, the drawn path). The peer is
-``modpkm_cnc/planning/sampling.py``, ``modpkm_cnc/output/mcap_writer.py`` and
-``modpkm_cnc/output/viewing.py`` as of ``--against`` (``git show``), put into ``post`` in place of this
-tree's; everything else (interpreting, planning) is shared. Each program is posted alternately with
-the peer and with this tree, ``--repeat`` times, after one warm-up post each; printed are medians of
-CPU seconds (``time.process_time``, the machine is shared) of the output side (time inside
-``sample_run``, the clock's writes of both writers, ``gcode_lines`` and the two finishes) and of the
-whole post. Programs (origin from ``fit_origin``): ``vcarve_cereal.ngc`` (long lines),
+stream (``JointStreamWriter``), the Foxglove viewing channels (``ViewingChannels``: 50 Hz poses and
+joint states, a log message per executed G-code line, the drawn path) and the clock that feeds both
+(``_Clock``: hold samples, peaks). The peer is ``modpkm_cnc/planning/sampling.py``,
+``modpkm_cnc/output/mcap_writer.py``, ``modpkm_cnc/output/viewing.py`` and the ``_Clock`` of
+``modpkm_cnc/planning/post.py`` as of ``--against`` (``git show``), put into ``post`` in place of this
+tree's; everything else (interpreting, planning) is shared. Each program is posted alternately with the
+peer and with this tree, ``--repeat`` times, after one warm-up post each; printed are medians of CPU
+seconds (``time.process_time``, the machine is shared) of the output side (time inside ``sample_run``,
+the clock's writes to both writers, ``gcode_lines`` and the two finishes) and of the whole post.
+Programs (origin from ``fit_origin``): ``vcarve_cereal.ngc`` (long lines),
 ``fusion_3018_adaptive_slot.nc`` (short lines) and the first 4000 lines of ``cameo_iso_nnumbered.nc``
 (long runs, 2.4 M samples; the whole program is 11.6 M samples, 40 s a post).
 
@@ -49,7 +50,7 @@ CAM3 = REPO / ".." / "shared" / "gcode-corpus" / "cam3"
 PROGRAMS = (("vcarve_cereal.ngc", None), ("fusion_3018_adaptive_slot.nc", None),
             ("cameo_iso_nnumbered.nc", 4000))
 SOURCES = {"sampling": "modpkm_cnc/planning/sampling.py", "mcap_writer": "modpkm_cnc/output/mcap_writer.py",
-           "viewing": "modpkm_cnc/output/viewing.py"}
+           "viewing": "modpkm_cnc/output/viewing.py", "post": "modpkm_cnc/planning/post.py"}
 
 
 def peer_module(rev: str, name: str, folder: Path):
@@ -93,7 +94,7 @@ def _timed_iter(fn, acc: Counter):
 class Side:
     """One implementation of the output side, put into ``post`` while posting; CPU seconds in ``acc``."""
 
-    def __init__(self, machine: str, sample_run, writer_cls, view_cls) -> None:
+    def __init__(self, machine: str, sample_run, writer_cls, view_cls, clock_cls) -> None:
         self.machine = machine
         self.acc: Counter = Counter()
         self.sample_run = _timed_iter(sample_run, self.acc)
@@ -102,7 +103,7 @@ class Side:
         self.view_cls = type("ViewingChannels", (view_cls,),
                              {m: _timed(getattr(view_cls, m), self.acc) for m in ("gcode_lines", "finish")})
         # the clock's writes hold both writers' per-sample work (and the peaks it keeps)
-        self.clock_cls = type("_Clock", (POST._Clock,), {"_emit": _timed(POST._Clock._emit, self.acc)})
+        self.clock_cls = type("_Clock", (clock_cls,), {"_emit": _timed(clock_cls._emit, self.acc)})
 
     def post(self, program: Path, text: str, output: Path, options: PostOptions) -> tuple[float, float, int]:
         """(output-side, whole post) CPU seconds of one post, and its samples."""
@@ -145,9 +146,10 @@ def main() -> None:
         folder = Path(tmp)
         peer = {name: peer_module(args.against, name, folder) for name in SOURCES}
         sides = {args.against: Side(args.machine, peer["sampling"].sample_run,
-                                    peer["mcap_writer"].JointStreamWriter, peer["viewing"].ViewingChannels),
+                                    peer["mcap_writer"].JointStreamWriter, peer["viewing"].ViewingChannels,
+                                    peer["post"]._Clock),
                  "this tree": Side(args.machine, sampling.sample_run, mcap_writer.JointStreamWriter,
-                                   viewing.ViewingChannels)}
+                                   viewing.ViewingChannels, POST._Clock)}
         for name, first_lines in PROGRAMS:
             program = CAM3 / name
             text = program.read_text(errors="replace")
