@@ -80,9 +80,11 @@ def _fields(keys: str) -> str:
 # repr): written as %-templates so that a block of messages is one format operation, not a json.dumps
 # of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference).
 _STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
-_POSE = _STAMP + f'"frame_id": {_literal(FRAME)}, "pose": {{"position": %s, "orientation": %s}}}}'
-_TF = (_STAMP + f'"parent_frame_id": {_literal(FRAME)}, "child_frame_id": {_literal(TOOL_FRAME)}, '
-       '"translation": %s, "rotation": %s}')
+# /tool_pose and /tf after their stamp, around the position and orientation texts (f-strings: a
+# %-template costs more per %s than the whole f-string)
+_POSE_FRAME = f'"frame_id": {json.dumps(FRAME)}, "pose": {{"position": '
+_TF_FRAMES = (f'"parent_frame_id": {json.dumps(FRAME)}, "child_frame_id": {json.dumps(TOOL_FRAME)}, '
+              '"translation": ')
 _POINT = "{" + _fields("xyz") + "}"
 _QUATERNION = "{" + _fields("xyzw") + "}"
 _LOG = _STAMP + '"level": %d, "message": %s, "name": %s, "file": %s, "line": %d}'
@@ -96,6 +98,16 @@ def _format(template: str, rows: Sequence) -> list[str]:
     flat = np.asarray(rows, dtype=float).ravel().tolist() if isinstance(rows, np.ndarray) else \
         [v for row in rows for v in row]
     return ((template + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+
+
+def _format_changes(template: str, rows: np.ndarray) -> list[str]:
+    """:func:`_format` of ``rows`` (n, conversions) with a row equal bit for bit to the one before it
+    formatted only once (a 3-axis machine's tool orientation never changes; float repr dominates)."""
+    bits = np.ascontiguousarray(rows, dtype=float).view(np.int64)
+    new = np.ones(len(rows), dtype=bool)
+    new[1:] = (bits[1:] != bits[:-1]).any(axis=1)
+    texts = _format(template, rows[new])
+    return texts if new.all() else [texts[i] for i in (np.cumsum(new) - 1).tolist()]
 
 
 def _seconds(ns: np.ndarray) -> tuple[list[int], list[int]]:
@@ -183,10 +195,14 @@ class ViewingChannels:
 
     def _poses(self, ns: np.ndarray, poses: np.ndarray) -> None:
         # the position and orientation texts are the same in both messages: formatted once
-        values = _format(_POINT + "\n" + _QUATERNION,
-                         np.hstack([tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]))
-        rows = [(s, n, p, r) * 2 for s, n, p, r in zip(*_seconds(ns), values[::2], values[1::2], strict=True)]
-        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _format(_POSE + "\n" + _TF, rows))
+        points = _format_changes(_POINT, tip_positions(poses, self.axes))
+        rotations = _format_changes(_QUATERNION, tool_quaternions(poses, self.axes))
+        texts: list[str] = []
+        for sec, nsec, xyz, rot in zip(*_seconds(ns), points, rotations, strict=True):
+            stamp = f'{{"timestamp": {{"sec": {sec}, "nsec": {nsec}}}, '
+            texts += (f'{stamp}{_POSE_FRAME}{xyz}, "orientation": {rot}}}}}',
+                      f'{stamp}{_TF_FRAMES}{xyz}, "rotation": {rot}}}')
+        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, texts)
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
@@ -194,19 +210,28 @@ class ViewingChannels:
         lines = np.asarray(lines, dtype=int)
         if lines.size == 0:
             return
-        for i in np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0):
-            line = int(lines[i])
-            text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
-            self.log(float(t[i]), text or f"line {line}", name="gcode", line=line)
+        changes = np.flatnonzero(np.diff(lines, prepend=self._last_line) != 0)
         self._last_line = int(lines[-1])
+        if changes.size == 0:
+            return
+        ns = _stamps(np.asarray(t)[changes])
+        texts = [self._log_text(sec, nsec, "info", self._line_text(line), "gcode", line)
+                 for sec, nsec, line in zip(*_seconds(ns), lines[changes].tolist(), strict=True)]
+        self._add([LOG_TOPIC], ns, texts)
+
+    def _line_text(self, line: int) -> str:
+        text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
+        return text or f"line {line}"
+
+    def _log_text(self, sec: int, nsec: int, level: str, message: str, name: str, line: int) -> str:
+        return _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
+                       json.dumps(self.program), int(line))
 
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
         stamp = _ns(t)
-        sec, nsec = divmod(stamp, 1_000_000_000)
-        text = _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
-                       json.dumps(self.program), int(line))
-        self._add([LOG_TOPIC], np.array([stamp]), [text])
+        self._add([LOG_TOPIC], np.array([stamp]), [self._log_text(*divmod(stamp, 1_000_000_000), level,
+                                                                  message, name, line)])
 
     def add_path(self, poses: np.ndarray) -> None:
         """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
