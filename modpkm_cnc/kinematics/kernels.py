@@ -15,7 +15,7 @@ import numpy as np
 
 from modpkm_cnc.jit import compiled
 
-DEG = math.pi / 180.0
+from .model import DEG
 
 
 def _inverse_jet(x, b_col, g_col, has_z, rotation, tool_length, plane_offset, serial_joint, serial_dir,
