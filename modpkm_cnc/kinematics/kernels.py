@@ -19,15 +19,14 @@ from .model import DEG
 
 
 def _inverse_jet(x, b_col, g_col, has_z, rotation, tool_length, plane_offset, serial_joint, serial_dir,
-                 attachment, origin, direction, length, sigma, leg_joint, puu, nj):  # pragma: no cover
-    """q, dq/ds, d²q/ds² (3, N, nj) and the leg discriminants (N, K) of pose jets x (3, N, naxes)."""
+                 attachment, origin, direction, length, sigma, leg_joint, puu, rotated,
+                 nj):  # pragma: no cover (compiled)
+    """q, dq/ds, d²q/ds² (3, N, nj) and the leg discriminants (N, K) of pose jets x (3, N, naxes);
+    ``rotated``: the body vectors the rotation carries (tool axis z, then the PUU attachments, as
+    ``Layout.rotated``)."""
     n, legs = x.shape[1], attachment.shape[0]
     q = np.zeros((3, n, nj))
     disc_out = np.empty((n, legs))
-    rotated = np.empty((1 + puu.size, 3))
-    rotated[0, 0], rotated[0, 1], rotated[0, 2] = 0.0, 0.0, 1.0
-    for k in range(puu.size):
-        rotated[1 + k] = attachment[puu[k]]
     rot = np.empty((1 + puu.size, 3, 3))
     b, g = np.zeros(3), np.zeros(3)
     p, base, w = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, legs, 3))
@@ -133,6 +132,6 @@ def inverse_jet(geom, poses: np.ndarray, d1: np.ndarray, d2: np.ndarray):
         x, geom.axis("B") if lay.has_beta else -1, geom.axis("A") if lay.has_gamma else -1, bool(lay.has_z),
         bool(geom.rotation), float(geom.tool_length), arr(lay.plane_offset[:, 0]), int(geom.serial_joint),
         arr(geom.serial_direction), arr(geom.attachment), arr(geom.origin), arr(geom.direction),
-        arr(geom.length), arr(geom.sigma), arr(geom.leg_joint, i8), arr(lay.puu, i8),
+        arr(geom.length), arr(geom.sigma), arr(geom.leg_joint, i8), arr(lay.puu, i8), arr(lay.rotated),
         len(geom.joint_names))
     return q[0], q[1], q[2], disc
