@@ -137,9 +137,9 @@ class Machine:
         q, piv = model.inverse(self.geometry, _as_2d(poses, len(self.axes), "poses"))
         return analysis.conditioning(self.geometry, piv, q.value, at)
 
-    def check(self, poses: Any) -> None:
+    def check(self, poses: Any) -> Conditioning:
         """Raise the first violation over the batch (lowest pose index): reach, stroke, psi/kappa bounds,
-        serial and parallel margins."""
+        serial and parallel margins. Returns the conditioning at P of the poses, all within bounds."""
         x = _as_2d(poses, len(self.axes), "poses")
         q, piv = model.inverse(self.geometry, x)
         cond = analysis.conditioning(self.geometry, piv, q.value)
@@ -147,6 +147,7 @@ class Machine:
             analysis.stroke_violation(self.joint_names, self.stroke, q.value),
             analysis.conditioning_violation(cond, self.psi_bounds, self.kappa_max, self.serial_margin_min,
                                             self.parallel_margin_min, self.joint_names)))
+        return cond
 
     def with_tool_length(self, length: float) -> Machine:
         """The same machine with another pivot-to-tip length ℓ (mm), e.g. from G43 H."""

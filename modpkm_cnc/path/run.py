@@ -117,9 +117,16 @@ class Run:
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         i = self.piece_index(s)
         cap = self.cap[i].astype(float)
-        pt = self.per_tip[i]
+        pt = self._varying_cap[i]
         if pt.any():
             d1 = self.evaluate(s[pt], 1) if tangent is None else np.asarray(tangent)[pt]
             tip = d1[:, list(self.tip_cols)]
             cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
         return cap
+
+    @functools.cached_property
+    def _varying_cap(self) -> np.ndarray:
+        """Pieces (k,) whose cap varies along them: tip feeds on blends. Lines, arcs and helices are
+        parametrised by tip arc length, so |d tip/ds| = 1 there (to rounding) and the cap is the feed:
+        the planner asks for caps at several points of every stage, and most stages are on lines."""
+        return self.per_tip & (self.codes == BLEND)

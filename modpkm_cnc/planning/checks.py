@@ -52,38 +52,67 @@ def fail(run, file: str, s: float, message: str) -> PlanningError:
     return PlanningError(f"{message} (at s = {s:.3f} mm of the run)", file=file, line=_line(run, s))
 
 
-def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 100_000) -> None:
-    """Every pose every <= ``step`` mm reachable, inside the strokes and the conditioning bounds.
+@dataclass(frozen=True)
+class Extremes:
+    """Worst conditioning over a run's checked poses: each as (value, s in mm where it occurs); values
+    are psi (dimensionless, see :mod:`~modpkm_cnc.kinematics.analysis`) and kappa = psi_max/psi_min."""
+
+    psi_max: tuple[float, float] = (-np.inf, 0.0)
+    psi_min: tuple[float, float] = (np.inf, 0.0)
+    kappa_max: tuple[float, float] = (-np.inf, 0.0)
+
+    def merged(self, cond, s: np.ndarray) -> Extremes:
+        """These and those of ``cond`` (a :class:`~modpkm_cnc.kinematics.analysis.Conditioning` of the
+        poses at ``s``), whichever is worse."""
+        psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
+
+        def worse(old, values, pick, better):
+            i = int(pick(values))
+            return (float(values[i]), float(s[i])) if better(values[i], old[0]) else old
+
+        return Extremes(worse(self.psi_max, np.nanmax(psi, axis=1), np.nanargmax, np.greater),
+                        worse(self.psi_min, np.nanmin(psi, axis=1), np.nanargmin, np.less),
+                        worse(self.kappa_max, cond.kappa, np.argmax, np.greater))
+
+
+def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 100_000) -> Extremes:
+    """Every pose every <= ``step`` mm reachable, inside the strokes and the conditioning bounds; returns
+    the worst conditioning over those poses (the summary's, at no extra kinematics).
 
     Delegates to ``machine.check`` (reach, stroke, psi/kappa, singularity margins) in chunks.
     """
     s_all = dense_parameters(space.run, step)
+    worst = Extremes()
     for k in range(0, s_all.size, chunk):
         s = s_all[k:k + chunk]
-        exc = _first_error(space.machine, space.poses(s))
+        exc, cond = _first_error(space.machine, space.poses(s))
         if exc is not None:
             where = s[min(max(int(exc.index), 0), s.size - 1)]
             unit = f" {exc.unit}" if exc.unit else ""
             detail = re.sub(r"^pose \d+: ", "", str(exc))  # the batch index means nothing to a user
             raise fail(space.run, file, where, f"{_KIND.get(type(exc).__name__, 'kinematics')}: "
                        f"{exc.what} = {exc.value:.6g}{unit}, bound {exc.bound:.6g}{unit}: {detail}") from exc
+        if cond is not None:  # a machine model may check without reporting its conditioning
+            worst = worst.merged(cond, s)
+    return worst
 
 
 _KIND = {"ReachError": "out of reach", "StrokeError": "actuator stroke", "ConditioningError": "conditioning"}
 
 
-def _first_error(machine, poses: np.ndarray) -> KinematicsError | None:
-    """The violation at the lowest pose index: ``check`` may report reach over the whole batch before
-    strokes or conditioning, so the poses before a reported index are checked again."""
+def _first_error(machine, poses: np.ndarray):
+    """(the violation at the lowest pose index, None) or (None, the conditioning of all poses):
+    ``check`` may report reach over the whole batch before strokes or conditioning, so the poses before
+    a reported index are checked again."""
     found = None
     while poses.shape[0]:
         try:
-            machine.check(poses)
-            return found
+            cond = machine.check(poses)
+            return found, (cond if found is None else None)
         except KinematicsError as exc:
             found = exc
             poses = poses[:max(int(exc.index), 0)]
-    return found
+    return found, None
 
 
 def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:

@@ -145,48 +145,21 @@ class PostSummary:
 
 
 class _Conditioning:
-    """Running extremes of ψ and κ over the planned gridpoints of every run.
+    """Worst psi/kappa over the job and the G-code line of each, from the extremes every plan brings
+    along (found by the planner's dense pose check, every <= 0.5 mm of path)."""
 
-    Poses are buffered and evaluated in large batches: per call the kinematics costs about as much as
-    a few thousand poses, and exact-stop programs have one short run per line.
-    """
-
-    def __init__(self, batch: int = 50_000) -> None:
+    def __init__(self) -> None:
         self.psi_max, self.psi_min = Extreme(-np.inf, 0), Extreme(np.inf, 0)
         self.kappa_max = Extreme(-np.inf, 0)
-        self.batch = batch
-        self._machine: Machine | None = None
-        self._poses: list[np.ndarray] = []
-        self._lines: list[np.ndarray] = []
-        self._count = 0
 
     def add(self, plan: RunPlan) -> None:
-        space = plan.space
-        if self._machine is not None and space.machine is not self._machine:
-            self.flush()
-        self._machine = space.machine
-        self._poses.append(space.poses(plan.s))
-        self._lines.append(np.asarray(space.run.line_at(plan.s)))
-        self._count += plan.s.size
-        if self._count >= self.batch:
-            self.flush()
-
-    def flush(self) -> None:
-        if not self._poses:
+        worst = plan.conditioning
+        if worst is None:
             return
-        poses, lines = np.concatenate(self._poses), np.concatenate(self._lines)
-        self._poses, self._lines, self._count = [], [], 0
-        for k in range(0, len(poses), self.batch):  # bounded memory for one very long run
-            cond = self._machine.conditioning(poses[k:k + self.batch])
-            psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
-            for name, values, pick, better in (
-                ("psi_max", np.nanmax(psi, axis=1), np.argmax, np.greater),
-                ("psi_min", np.nanmin(psi, axis=1), np.argmin, np.less),
-                ("kappa_max", cond.kappa, np.argmax, np.greater),
-            ):
-                i = int(pick(values))
-                if better(values[i], getattr(self, name).value):
-                    setattr(self, name, Extreme(float(values[i]), int(lines[k + i])))
+        for name, better in (("psi_max", np.greater), ("psi_min", np.less), ("kappa_max", np.greater)):
+            value, s = getattr(worst, name)
+            if better(value, getattr(self, name).value):
+                setattr(self, name, Extreme(float(value), int(plan.space.run.line_at(s))))
 
 
 def default_origin(machine: Machine) -> np.ndarray:
@@ -375,7 +348,6 @@ def post(
                 clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
                 report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
         report("plan", 1.0)
-        cond.flush()
         if clock.q is None:  # nothing moved: the machine waits at the program zero
             clock.rest_at(_rest_pose(mach, origin, name))
         # The stream ends on the first tick at or after the end, at rest on the final pose.

@@ -12,11 +12,15 @@ toppra itself stays available as the reference (``PlanOptions.solver``, :mod:`.r
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.kernels import stage_passes
+
+if TYPE_CHECKING:
+    from modpkm_cnc.planning.checks import Extremes
 
 SOLVERS = ("closed-form", "toppra")
 
@@ -72,6 +76,7 @@ class RunPlan:
     solves: int = 0    # TOPP-RA solves, re-solves included
     solved_gridpoints: int = 0
     topp_seconds: float = 0.0  # wall time inside the solver (both passes), for benchmarks
+    conditioning: Extremes | None = None  # worst psi/kappa over the poses checked before planning
 
     @property
     def duration(self) -> float:

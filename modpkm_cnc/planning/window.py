@@ -18,6 +18,7 @@ Units: mm of path, s, mm/s, mm/s² (joint units per s, s²).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -187,11 +188,13 @@ def plan_run(run, machine, origin: np.ndarray, options: PlanOptions | None = Non
     """
     opts = options or PlanOptions()
     space = JointSpace(run, machine, np.asarray(origin, dtype=float))
-    check_poses(space, file, opts.check_step, opts.pose_chunk)
+    worst = check_poses(space, file, opts.check_step, opts.pose_chunk)
     if not space.length > 0:
-        return plan_grid(space, np.zeros(1), opts, file)  # nothing to move: an empty plan at rest
-    check_corners(space, file)
-    return plan_grid(space, run_gridpoints(space, opts), opts, file)
+        plan = plan_grid(space, np.zeros(1), opts, file)  # nothing to move: an empty plan at rest
+    else:
+        check_corners(space, file)
+        plan = plan_grid(space, run_gridpoints(space, opts), opts, file)
+    return dataclasses.replace(plan, conditioning=worst)
 
 
 class _StartUncontrollable(Exception):
