@@ -182,7 +182,7 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
 
 def stage_ratios(
     space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, feed_cap, points: int = 2, feed_points: int = 7, near: float = 0.99,
+    amax: np.ndarray, inside_caps: np.ndarray, points: int = 2, near: float = 0.99,
     near_points: int = 9, ends: tuple | None = None, todo: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
@@ -190,9 +190,10 @@ def stage_ratios(
     Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. Stages whose ratio
     at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
     ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
-    starts on an active limit often peaks just after it. ``feed_cap(s)`` gives the cap on ṡ (mm/s, inf
-    on rapids); it can vary fast inside a blend, so it gets more points. ``todo`` (N,)
-    bool: only these stages are checked, the others get 0.
+    starts on an active limit often peaks just after it. ``inside_caps`` (N, F) is the cap on ṡ (mm/s,
+    inf on rapids) at F evenly spaced interior points of every stage (k / (F + 1) of the way, k = 1..F):
+    it can vary fast inside a blend, so it gets more points. ``todo`` (N,) bool: only these stages are
+    checked, the others get 0.
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
@@ -223,10 +224,11 @@ def stage_ratios(
             dense[~was_pre] = _ratios_at(x_more, np.repeat(u[more], near_points), dq_more, ddq_more, vmax,
                                          amax, near_points)
         j[close] = np.maximum(j[close], dense)
-    sp, x = _interior_of(s0, ds, sd0, u, feed_points)
+    feed_points = inside_caps.shape[1]
+    _, x = _interior_of(s0, ds, sd0, u, feed_points)
     joint, feed = np.zeros(n), np.zeros(n)
     joint[idx] = j
-    feed[idx] = (np.sqrt(x) / feed_cap(sp)).reshape(idx.size, feed_points).max(axis=1)
+    feed[idx] = (np.sqrt(x).reshape(idx.size, feed_points) / inside_caps[idx]).max(axis=1)
     return joint, feed
 
 

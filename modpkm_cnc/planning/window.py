@@ -271,15 +271,22 @@ class _Planner:
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
 
-    def stage_feed(self, w: _Window) -> np.ndarray:
-        """Feed cap at each gridpoint, lowered so that ṡ² (affine on a stage) stays under the cap inside
-        its stages too: ṡ² at both ends of a stage down by the sag of cap² below its chord, at the points
-        of the dense check. On blends |d tip/ds| is not quite 1 and the cap varies a little; a refinement
-        and re-solve would cost more than that little time. Sags over ``FEED_SAG`` of cap² are left to
-        the refinement, which loses less time there."""
+    def inside_caps(self, w: _Window) -> np.ndarray:
+        """Feed cap (N, FEED_POINTS) at the interior points of every stage of ``w`` where both
+        :meth:`stage_feed` and the dense check (:func:`stage_ratios`) look at it."""
         f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
         inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
-        c2 = self.feed_cap(inside).reshape(-1, FEED_POINTS) ** 2
+        return self.feed_cap(inside).reshape(-1, FEED_POINTS)
+
+    @staticmethod
+    def stage_feed(w: _Window, inside: np.ndarray) -> np.ndarray:
+        """Feed cap at each gridpoint, lowered so that ṡ² (affine on a stage) stays under the cap inside
+        its stages too (``inside``: :meth:`inside_caps`): ṡ² at both ends of a stage down by the sag of
+        cap² below its chord, at the points of the dense check. On blends |d tip/ds| is not quite 1 and
+        the cap varies a little; a refinement and re-solve would cost more than that little time. Sags
+        over ``FEED_SAG`` of cap² are left to the refinement, which loses less time there."""
+        f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
+        c2 = inside**2
         x = w.feed**2
         with np.errstate(invalid="ignore"):
             chord = x[:-1, None] * (1 - f) + x[1:, None] * f
@@ -300,7 +307,8 @@ class _Planner:
         opts, space = self.opts, self.space
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
-            feed = self.stage_feed(w) * (1 - opts.feed_margin) * w.tight
+            inside = self.inside_caps(w)
+            feed = self.stage_feed(w, inside) * (1 - opts.feed_margin) * w.tight
             xcap = np.minimum(speed_caps(w.dq, self.vplan * tight, feed),
                               speed_caps(w.dq_left, self.vplan * tight, feed))
             started = time.perf_counter()
@@ -320,7 +328,7 @@ class _Planner:
             # window, they would cost it a re-solve and often a backtrack into this commit.
             todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
             joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       self.feed_cap, opts.check_points_per_stage, FEED_POINTS,
+                                       inside, opts.check_points_per_stage,
                                        ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), todo=todo)
             joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
             self.checked.store(w.s, sd, sdd, joint, feed)
