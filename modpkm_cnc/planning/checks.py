@@ -13,6 +13,7 @@ import numpy as np
 
 from modpkm_cnc.errors import KinematicsError, PlanningError
 from modpkm_cnc.planning.joint_path import JointSpace
+from modpkm_cnc.planning.kernels import worst_ratios
 
 
 def piece_breaks(run) -> np.ndarray:
@@ -163,21 +164,15 @@ def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
 def _ratios_at(x, u, dq, ddq, vmax, amax, points: int) -> np.ndarray:
     """Worst ratio per stage from ṡ² ``x``, s̈ ``u`` (n·points,) and dq/ds, d²q/ds² (n·points, nj) at
     ``points`` interior points of each of n stages."""
-    vel = np.abs(dq) * np.sqrt(x)[:, None] / vmax
-    acc = np.abs(ddq * x[:, None] + dq * u[:, None]) / amax
-    return np.maximum(vel, acc).max(axis=1).reshape(-1, points).max(axis=1)
+    return worst_ratios(x, u, dq, ddq, vmax, amax, points)
 
 
 def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
     """Worst ratio per stage at its two gridpoints (start: right values, end: left limits)."""
     dq, ddq, dq_left, ddq_left = ends
     x = sd**2
-
-    def ratio(d1, d2, xx, u):
-        vel = np.abs(d1) * np.sqrt(xx)[:, None] / vmax
-        return np.maximum(vel, np.abs(d2 * xx[:, None] + d1 * u[:, None]) / amax).max(axis=1)
-
-    return np.maximum(ratio(dq[:-1], ddq[:-1], x[:-1], sdd), ratio(dq_left[1:], ddq_left[1:], x[1:], sdd))
+    return np.maximum(worst_ratios(x[:-1], sdd, dq[:-1], ddq[:-1], vmax, amax),
+                      worst_ratios(x[1:], sdd, dq_left[1:], ddq_left[1:], vmax, amax))
 
 
 def stage_ratios(

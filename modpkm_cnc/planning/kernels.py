@@ -2,10 +2,13 @@
 
 TOPP-RA's passes are recursions over the stages, one scalar step per stage: in numpy they are Python
 loops (~5 µs a stage with their row set-up), compiled they cost ~0.2 µs, the same arithmetic in the same
-order, so the results are the same to the last bit.
+order, so the results are the same to the last bit. The dense check's worst ratio per stage is a
+reduction over a few joints, where numpy's short-axis reductions cost more than the arithmetic.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -126,6 +129,33 @@ def stage_passes(s, dq, ddq, dq_left, ddq_left, amax, xcap, xcap_max: float, x0:
     return compiled(_stage_passes)(*arrays, float(xcap_max), float(x0))
 
 
+def _worst_ratios(x, u, dq, ddq, vmax, amax, points):  # pragma: no cover (compiled)
+    """Per group of ``points`` rows: max over rows and joints of |dq|·√x / vmax and
+    |ddq·x + dq·u| / amax (NaN wins, as with np.maximum)."""
+    n, nj = dq.shape
+    out = np.empty(n // points)
+    for g in range(n // points):
+        worst = -math.inf
+        for i in range(g * points, (g + 1) * points):
+            root = math.sqrt(x[i])
+            for j in range(nj):
+                vel = abs(dq[i, j]) * root / vmax[j]
+                acc = abs(ddq[i, j] * x[i] + dq[i, j] * u[i]) / amax[j]
+                r = vel if vel > acc or vel != vel else acc  # NaN wins, as in np.maximum
+                if r > worst or r != r:  # a NaN worst stays (nothing compares greater)
+                    worst = r
+        out[g] = worst
+    return out
+
+
+def worst_ratios(x, u, dq, ddq, vmax, amax, points: int = 1) -> np.ndarray:
+    """Worst actuator ratio (velocity or acceleration, to ``vmax``/``amax``) of each group of
+    ``points`` consecutive rows (n // points,), from ṡ² ``x`` and s̈ ``u`` (n,) and dq/ds, d²q/ds²
+    (n, nj): q̇ = q'·ṡ and q̈ = q''·ṡ² + q'·s̈."""
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (x, u, dq, ddq, vmax, amax))
+    return compiled(_worst_ratios)(*arrays, int(points))
+
+
 def warm() -> None:
     """Load (or compile) the kernels the planner runs (these, the path's, the kinematics'): a process
     about to fork planners does it once for all of them."""
@@ -137,6 +167,7 @@ def warm() -> None:
     s = np.array([0.0, 1.0])
     ones = np.ones((2, 1))
     stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)
+    worst_ratios(s, s, ones, ones, ones[0], ones[0])
     moves = [Move(line=1, kind="feed", end=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), axes=frozenset("X"), feed=60.0)]
     for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
         if isinstance(item, Run):
