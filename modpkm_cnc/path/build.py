@@ -96,12 +96,18 @@ def _linkable(chain: list[Move], start: tuple[float, ...], mv: Move) -> bool:
             or mv.feed_mode != last.feed_mode or mv.tool_offset != last.tool_offset
             or mv.q_tol != last.q_tol or mv.p_tol != last.p_tol):
         return False
-    B = np.asarray(start[:3])
-    M = np.asarray(mv.end[:3]) - B
-    P = np.array([c.end[:3] for c in chain]) - B
-    mm = float(M @ M)
-    t = np.clip(P @ M / mm, 0.0, 1.0) if mm > 0 else np.zeros(len(chain))
-    return bool(np.all(np.linalg.norm(P - t[:, None] * M, axis=1) <= mv.q_tol))
+    # Plain floats: CAM chains are a few points long, where numpy's per-call cost is most of the work.
+    bx, by, bz = start[:3]
+    mx, my, mz = mv.end[0] - bx, mv.end[1] - by, mv.end[2] - bz
+    mm = mx * mx + my * my + mz * mz
+    tol2 = mv.q_tol * mv.q_tol
+    for c in chain:
+        px, py, pz = c.end[0] - bx, c.end[1] - by, c.end[2] - bz
+        t = min(max((px * mx + py * my + pz * mz) / mm, 0.0), 1.0) if mm > 0 else 0.0
+        dx, dy, dz = px - t * mx, py - t * my, pz - t * mz
+        if dx * dx + dy * dy + dz * dz > tol2:
+            return False
+    return True
 
 
 class _Builder:
