@@ -68,6 +68,21 @@ def test_compiled_jet_is_the_piece_formulas(program, machine, text):
             assert np.array_equal(run.evaluate(s, order), jet[order])
 
 
+@pytest.mark.parametrize(("program", "machine"), [(str(SAMPLES / "contour3.ngc"), "orthoglide"),
+                                                  (str(SAMPLES / "simultaneous5.ngc"), "biglide5")])
+def test_compiled_feed_caps_are_those_from_the_tangent(program, machine):
+    # The compiled pass evaluates |d tip/ds| on blends only and takes the programmed cap elsewhere.
+    rng = np.random.default_rng(3)
+    feed_blends = 0
+    for run in runs(program, machine):
+        s = np.concatenate([rng.uniform(0.0, run.length, 3000), run.breaks])
+        fast, slow = run.speed_limit(s), run.speed_limit(s, run.evaluate(s, 1))
+        i = run.piece_index(s)
+        feed_blends += int(np.sum((run.codes[i] == BLEND) & run.per_tip[i]))
+        assert np.array_equal(fast, slow)  # same derivative formula, same sum of squares
+    assert feed_blends > 100
+
+
 def test_evaluate_rejects_a_third_derivative():
     (run, *_) = runs(str(SAMPLES / "contour3.ngc"), "biglide3")
     with pytest.raises(ValueError, match="order must be 0, 1 or 2"):

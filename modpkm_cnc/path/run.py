@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from modpkm_cnc.path.kernels import run_jet
+from modpkm_cnc.path.kernels import run_jet, speed_caps
 from modpkm_cnc.path.pieces import CircLin
 
 KIND_NAMES = ("line", "arc", "helix", "rotary", "blend")
@@ -112,21 +112,26 @@ class Run:
 
         ``inf`` on rapids. Pieces with ``per_tip`` carry a tip feed (mm/s) divided by |d tip/ds|; the
         others (inverse-time moves, rotary-only moves) a cap directly on ds/dt. ``tangent``: the pose
-        derivative ``evaluate(s, 1)`` when the caller has it already (n, naxes).
+        derivative ``evaluate(s, 1)`` when the caller has it already (n, naxes); without it the cap
+        comes from a compiled pass that evaluates only the tip speed of blends.
         """
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        if tangent is None:
+            return speed_caps(s, self.kernel_arrays, *self._cap_arrays)
         i = self.piece_index(s)
         cap = self.cap[i].astype(float)
-        pt = self._varying_cap[i]
+        pt = self._cap_arrays[1][i]
         if pt.any():
-            d1 = self.evaluate(s[pt], 1) if tangent is None else np.asarray(tangent)[pt]
-            tip = d1[:, list(self.tip_cols)]
+            tip = np.asarray(tangent)[pt][:, list(self.tip_cols)]
             cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
         return cap
 
     @functools.cached_property
-    def _varying_cap(self) -> np.ndarray:
-        """Pieces (k,) whose cap varies along them: tip feeds on blends. Lines, arcs and helices are
-        parametrised by tip arc length, so |d tip/ds| = 1 there (to rounding) and the cap is the feed:
-        the planner asks for caps at several points of every stage, and most stages are on lines."""
-        return self.per_tip & (self.codes == BLEND)
+    def _cap_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cap (k,), varying (k,) bool, tip columns) for the compiled caps. The cap varies along
+        tip-feed blends only: lines, arcs and helices are parametrised by tip arc length, so
+        |d tip/ds| = 1 there (to rounding) and the cap is the feed; the planner asks for caps at several
+        points of every stage, and most stages are on lines."""
+        varying = self.per_tip & (self.codes == BLEND)
+        return (np.require(self.cap, np.float64, ("C", "W")), np.require(varying, np.bool_, ("C", "W")),
+                np.require(self.tip_cols, np.int64, ("C", "W")))

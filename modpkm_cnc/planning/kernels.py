@@ -172,6 +172,7 @@ def warm() -> None:
     for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
         if isinstance(item, Run):
             item.evaluate_jet(s)
+            item.speed_limit(s)
     try:  # any catalog machine: the compiled signature is the same for all
         machine = load_machine(list_machines()[0])
     except (ModpkmError, IndexError, OSError):
