@@ -28,9 +28,9 @@ from pathlib import Path
 from types import TracebackType
 
 import numpy as np
-from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
+from modpkm_cnc.output.mcap_file import McapWriter
 
 JOINT_TOPIC = "/joint_stream"
 JOINT_SCHEMA_NAME = "modpkm.JointStreamBatch"
@@ -119,7 +119,7 @@ class JointStreamWriter:
         os.chmod(fd, file_mode())  # mkstemp makes 0600; an output file gets the usual umask mode
         self._file = os.fdopen(fd, "wb")
         try:
-            self._writer = Writer(self._file)
+            self._writer = McapWriter(self._file)
             self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
             schema = self._writer.register_schema(
                 JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
@@ -145,7 +145,7 @@ class JointStreamWriter:
             self.abort()
 
     @property
-    def mcap(self) -> Writer:
+    def mcap(self) -> McapWriter:
         """The underlying MCAP writer, for extra channels (the Foxglove viewing channels)."""
         return self._writer
 
@@ -162,14 +162,17 @@ class JointStreamWriter:
         for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
             if np.shape(a) != (n, nj):
                 raise ValueError(f"{name} has shape {np.shape(a)}, expected {(n, nj)}")
+        stamps, datas, firsts = [], [], []
         for i in range(0, n, self.batch_size):
             sl = slice(i, i + self.batch_size)
             ns = round(float(t[i]) * 1e9)
             count = len(t[sl])
-            data = _BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, self.samples, count, self._names,
-                             _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl]))
-            self._writer.add_message(self._channel, ns, data, ns, self.samples)
+            datas.append(_BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, self.samples, count, self._names,
+                                   _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl])))
+            stamps.append(ns)
+            firsts.append(self.samples)
             self.samples += count
+        self._writer.add_messages(self._channel, stamps, datas, firsts)
 
     def finish(self, summary: Mapping[str, object] | None = None) -> Path:
         """Write ``summary`` as metadata, close the file and move it into place; returns the path."""

@@ -33,6 +33,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
+from modpkm_cnc.output.mcap_file import McapWriter, add_messages
 
 JOINT_STATES_TOPIC = "/joint_states"
 TOOL_POSE_TOPIC = "/tool_pose"
@@ -133,7 +134,8 @@ def tip_positions(poses: np.ndarray, axes: Sequence[str]) -> np.ndarray:
 
 
 class ViewingChannels:
-    """Registers the viewing channels on an open ``mcap.writer.Writer`` and writes them as a job streams.
+    """Registers the viewing channels on an open :class:`~modpkm_cnc.output.mcap_file.McapWriter` (or
+    ``mcap.writer.Writer``) and writes them as a job streams.
 
     ``joint_names`` in stream order; ``servo_rate`` (Hz) of the samples given to :meth:`write`, of which
     every ``round(servo_rate / rate)``-th is kept (sample indices counted over all calls, so blocks of
@@ -142,7 +144,7 @@ class ViewingChannels:
     (the program's lines) give the text of the G-code line messages.
     """
 
-    def __init__(self, writer: Writer, joint_names: Sequence[str], servo_rate: float, *,
+    def __init__(self, writer: McapWriter | Writer, joint_names: Sequence[str], servo_rate: float, *,
                  axes: Sequence[str] = ("X", "Y", "Z"), machine=None, rate: float = VIEW_RATE,
                  program: str = "", source_lines: Sequence[str] = ()) -> None:
         self.writer, self.joint_names = writer, list(joint_names)
@@ -165,15 +167,15 @@ class ViewingChannels:
 
     def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
         """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
+        if not texts:
+            return
         data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
-        channels = [self._channels[topic] for topic in topics]
-        seqs = [self._seq[topic] for topic in topics]
-        add = self.writer.add_message
-        for i, stamp in enumerate(ns.tolist()):
-            for j, channel in enumerate(channels):
-                add(channel, stamp, data[i * len(channels) + j], stamp, seqs[j] + i)
-        for topic, seq in zip(topics, seqs, strict=True):
-            self._seq[topic] = seq + len(ns)
+        rounds = np.arange(len(ns))[:, None]
+        seqs = (rounds + [self._seq[topic] for topic in topics]).ravel().tolist()
+        add_messages(self.writer, [self._channels[topic] for topic in topics] * len(ns),
+                     np.repeat(ns, len(topics)).tolist(), data, seqs)
+        for topic in topics:
+            self._seq[topic] += len(ns)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
               poses: np.ndarray | None = None) -> None:
@@ -268,11 +270,11 @@ class ViewingChannels:
         self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]])
 
 
-def write_viewing(writer: Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-                  *, poses: np.ndarray | None = None, lines: np.ndarray | None = None,
+def write_viewing(writer: McapWriter | Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                  qdd: np.ndarray, *, poses: np.ndarray | None = None, lines: np.ndarray | None = None,
                   path: np.ndarray | None = None, program: str = "", source_lines: Sequence[str] = (),
                   servo_rate: float | None = None, rate: float = VIEW_RATE) -> ViewingChannels:
-    """Every viewing channel of a whole job at once on a raw ``Writer``: ``t`` (n,) s; ``q``, ``qd``,
+    """Every viewing channel of a whole job at once on an open ``writer``: ``t`` (n,) s; ``q``, ``qd``,
     ``qdd`` (n, nj); ``poses`` (n, naxes) mm/deg in M (forward kinematics of ``q`` when None);
     ``lines`` (n,) the G-code line of each sample; ``path`` the commanded poses to draw (the decimated
     tool poses when None)."""
@@ -311,7 +313,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
         with open(src, "rb") as f_in, atomic_write(dst, "wb") as f_out:
             reader = make_reader(f_in)
             header = reader.get_header()
-            writer = Writer(f_out)
+            writer = McapWriter(f_out)
             writer.start(profile=header.profile, library=header.library)
             _copy_messages(reader, writer)
             write_viewing(writer, rec.machine, rec.t, rec.q, rec.qd, rec.qdd, poses=rp.poses, lines=lines,
@@ -327,7 +329,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
     return Path(dst)
 
 
-def _copy_messages(reader, writer: Writer) -> None:
+def _copy_messages(reader, writer: McapWriter) -> None:
     """Every schema, channel and message of ``reader`` into ``writer`` (ids remapped), except the
     viewing channels, which are written anew (post already writes them)."""
     schemas: dict[int, int] = {}

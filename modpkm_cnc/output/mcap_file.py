@@ -1,0 +1,289 @@
+"""MCAP files written byte for byte as ``mcap.writer.Writer`` writes them, with a bulk message path.
+
+:class:`McapWriter` is mcap's ``Writer`` with the defaults this project uses (zstd chunks of
+``chunk_size`` bytes, every index, summary CRC, no data-section CRC) and one addition,
+:meth:`McapWriter.add_messages`: many messages in one call, for well under a microsecond each where
+``Writer.add_message`` costs about four (a ``Message`` dataclass, a ``RecordBuilder`` write per field,
+statistics and index updates per message). The file is the same as adding the messages one by one
+with ``Writer.add_message``: the same chunk boundaries (a chunk is closed right after the message that
+takes it over ``chunk_size``), message indexes, statistics and summary (``tests/test_mcap_file.py``).
+
+The cold records (header, schemas, channels, chunks, attachments, metadata, summary) are written by
+``mcap.records``; only the message records and message indexes are packed here.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from bisect import bisect_right
+from collections.abc import Sequence
+from itertools import accumulate, compress, repeat
+from typing import IO
+
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC
+
+# opcode, record length, channel id, sequence, log time, publish time (then the data)
+_MESSAGE = struct.Struct("<BQHIQQ")
+_FIELDS = _MESSAGE.size - 9  # record length less the data
+# opcode, record length, channel id, entries length (then log time, offset per entry)
+_MESSAGE_INDEX = struct.Struct("<BQHI")
+
+
+def _record(record: McapRecord) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+class _Chunk:
+    """The records of the open chunk and its message indexes (as mcap's ``ChunkBuilder``)."""
+
+    def __init__(self) -> None:
+        self.records: list[bytes] = []
+        self.size = 0  # bytes in records
+        self.messages = 0
+        self.start_time = 0  # ns, over its messages
+        self.end_time = 0
+        self.index: dict[int, tuple[list[int], list[int]]] = {}  # channel id: log times, offsets
+
+    def add(self, records: list[bytes], size: int) -> None:
+        self.records += records
+        self.size += size
+
+    def add_messages(self, channels: list[int], times: list[int], offsets: list[int]) -> None:
+        """Index messages on ``channels`` at log ``times`` (ns) whose records start at ``offsets``."""
+        if self.messages == 0:
+            self.start_time = min(times)
+        else:
+            self.start_time = min(self.start_time, *times)
+        self.end_time = max(self.end_time, *times)
+        self.messages += len(times)
+        distinct = dict.fromkeys(channels)
+        for channel in distinct:
+            entry_times, entry_offsets = self.index.setdefault(channel, ([], []))
+            if len(distinct) == 1:
+                entry_times += times
+                entry_offsets += offsets
+            else:
+                on = list(map(channel.__eq__, channels))
+                entry_times += compress(times, on)
+                entry_offsets += compress(offsets, on)
+
+    def message_indexes(self, offset: int) -> tuple[dict[int, int], bytes]:
+        """The message index records, for a chunk whose indexes start at ``offset`` in the file, and
+        their offsets by channel."""
+        offsets: dict[int, int] = {}
+        records: list[bytes] = []
+        for channel, (times, starts) in self.index.items():
+            offsets[channel] = offset
+            entries: list = [None] * (2 * len(times))
+            entries[::2], entries[1::2] = times, starts
+            length = 8 * len(entries)
+            records += (_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + length, channel, length),
+                        struct.pack(f"<{len(entries)}Q", *entries))
+            offset += _MESSAGE_INDEX.size + length
+        return offsets, b"".join(records)
+
+
+def add_messages(writer, channel_ids: int | Sequence[int], log_times: Sequence[int], datas: Sequence[bytes],
+                 sequences: Sequence[int], publish_times: Sequence[int] | None = None) -> None:
+    """:meth:`McapWriter.add_messages` on ``writer``, or one ``add_message`` each on any other writer
+    (mcap's ``Writer``)."""
+    if isinstance(writer, McapWriter):
+        writer.add_messages(channel_ids, log_times, datas, sequences, publish_times)
+        return
+    n = len(datas)
+    channels = repeat(channel_ids, n) if isinstance(channel_ids, int) else channel_ids
+    publish = log_times if publish_times is None else publish_times
+    for args in zip(channels, log_times, datas, publish, sequences, strict=True):
+        writer.add_message(*args)
+
+
+class McapWriter:
+    """Writes an MCAP file to the binary stream ``output`` as ``mcap.writer.Writer(output,
+    chunk_size=chunk_size)`` does (its other options at their defaults), with the same methods and a
+    bulk :meth:`add_messages`. Offsets in the file are ``output.tell()`` based, as mcap's."""
+
+    def __init__(self, output: IO[bytes], *, chunk_size: int = 1024 * 1024) -> None:
+        self._out = output
+        self.chunk_size = chunk_size
+        self._chunk = _Chunk()
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._message_counts: dict[int, int] = {}  # channel id: messages, in order of the first
+        self._messages = 0
+        self._start_time = 0  # ns, over all messages
+        self._end_time = 0
+        self._chunks = 0
+
+    def start(self, profile: str = "", library: str = LIBRARY_IDENTIFIER) -> None:
+        """The magic and the header record."""
+        self._out.write(MCAP0_MAGIC)
+        self._out.write(_record(Header(profile, library)))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """A new schema (written into the open chunk); returns its id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._add_to_chunk(_record(schema))
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        """A new channel (written into the open chunk); returns its id (1, 2, ...)."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          schema_id=schema_id, metadata=dict(metadata or {}))
+        self._channels.append(channel)
+        self._add_to_chunk(_record(channel))
+        return channel.id
+
+    def _add_to_chunk(self, record: bytes) -> None:
+        self._chunk.add([record], len(record))
+        if self._chunk.size > self.chunk_size:
+            self._finish_chunk()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """One message (times in ns), as ``Writer.add_message``."""
+        self.add_messages(channel_id, [log_time], [data], [sequence], [publish_time])
+
+    def add_messages(self, channel_ids: int | Sequence[int], log_times: Sequence[int],
+                     datas: Sequence[bytes], sequences: Sequence[int],
+                     publish_times: Sequence[int] | None = None) -> None:
+        """Messages ``datas`` in this order, the file as after ``Writer.add_message`` of each in turn:
+        ``channel_ids`` one id for all or one per message, ``log_times`` and ``publish_times`` (the log
+        times when None) in ns, as Python ints (``ndarray.tolist()``)."""
+        n = len(datas)
+        if n == 0:
+            return
+        channels = [channel_ids] * n if isinstance(channel_ids, int) else list(channel_ids)
+        times, seqs = list(log_times), list(sequences)
+        publish = times if publish_times is None else list(publish_times)
+        if not len(channels) == len(times) == len(seqs) == len(publish) == n:
+            raise ValueError("add_messages: channel ids, times, data and sequences differ in length")
+        lengths = list(map(_FIELDS.__add__, map(len, datas)))  # of the records after opcode and length
+        records: list = [None] * (2 * n)
+        records[::2] = map(_MESSAGE.pack, repeat(Opcode.MESSAGE, n), lengths, channels, seqs, times, publish)
+        records[1::2] = datas
+        starts = list(accumulate(map((9).__add__, lengths), initial=0))  # from the first; then the end
+        self._count(channels, times)
+        first = 0
+        while first < n:
+            chunk = self._chunk
+            # mcap closes the chunk right after the first message that takes it over chunk_size
+            last = min(bisect_right(starts, self.chunk_size - chunk.size + starts[first], first + 1), n)
+            chunk.add_messages(channels[first:last], times[first:last],
+                               list(map((chunk.size - starts[first]).__add__, starts[first:last])))
+            chunk.add(records[2 * first:2 * last], starts[last] - starts[first])
+            if chunk.size > self.chunk_size:
+                self._finish_chunk()
+            first = last
+
+    def _count(self, channels: list[int], times: list[int]) -> None:
+        """The statistics of messages on ``channels`` at ``times``."""
+        if self._messages == 0:
+            self._start_time = min(times)
+        else:
+            self._start_time = min(self._start_time, *times)
+        self._end_time = max(self._end_time, *times)
+        self._messages += len(times)
+        counts = self._message_counts
+        for channel in dict.fromkeys(channels):  # in order of first appearance, as mcap's
+            counts[channel] = counts.get(channel, 0) + channels.count(channel)
+
+    def _finish_chunk(self) -> None:
+        """Write the open chunk (if it has messages) and its message indexes; open a new one."""
+        chunk = self._chunk
+        if chunk.messages == 0:
+            return
+        self._chunks += 1
+        data = b"".join(chunk.records)
+        compressed = zstandard.compress(data)
+        record = Chunk(compression="zstd", data=compressed, message_start_time=chunk.start_time,
+                       message_end_time=chunk.end_time, uncompressed_crc=zlib.crc32(data),
+                       uncompressed_size=len(data))
+        start = self._out.tell()
+        written = self._write(_record(record))
+        index = ChunkIndex(message_start_time=chunk.start_time, message_end_time=chunk.end_time,
+                           chunk_start_offset=start, chunk_length=written, message_index_offsets={},
+                           message_index_length=0, compression="zstd", compressed_size=len(compressed),
+                           uncompressed_size=len(data))
+        offsets, indexes = chunk.message_indexes(self._out.tell())
+        index.message_index_offsets, index.message_index_length = offsets, self._write(indexes)
+        self._chunk_indexes.append(index)
+        self._chunk = _Chunk()
+
+    def _write(self, data: bytes) -> int:
+        self._out.write(data)
+        return len(data)
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        """An attachment record (between chunks, the open one stays open), times in ns."""
+        record = Attachment(create_time=create_time, log_time=log_time, name=name, media_type=media_type,
+                            data=data)
+        offset = self._out.tell()
+        length = self._write(_record(record))
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=offset, length=length, create_time=create_time, log_time=log_time, data_size=len(data),
+            name=name, media_type=media_type))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A metadata record (between chunks, the open one stays open)."""
+        offset = self._out.tell()
+        length = self._write(_record(Metadata(name=name, metadata=data)))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def finish(self) -> None:
+        """The last chunk, the summary and the footer (the stream is left open)."""
+        self._finish_chunk()
+        self._out.write(_record(DataEnd(0)))
+        summary_start = self._out.tell()
+        statistics = Statistics(
+            attachment_count=len(self._attachment_indexes), channel_count=len(self._channels),
+            channel_message_counts=self._message_counts, chunk_count=self._chunks,
+            message_count=self._messages, metadata_count=len(self._metadata_indexes),
+            message_start_time=self._start_time, message_end_time=self._end_time,
+            schema_count=len(self._schemas))
+        groups = ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+                  (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+                  (Opcode.METADATA_INDEX, self._metadata_indexes))
+        summary: list[bytes] = []
+        offsets: list[SummaryOffset] = []
+        position = summary_start
+        for opcode, records in groups:
+            group = b"".join(_record(r) for r in records)
+            summary.append(group)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=position, group_length=len(group)))
+            position += len(group)
+        summary += (_record(o) for o in offsets)
+        data = b"".join(summary)
+        footer = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, position)
+        self._out.write(data)
+        self._out.write(_record(Footer(summary_start=summary_start, summary_offset_start=position,
+                                       summary_crc=zlib.crc32(footer, zlib.crc32(data)))))
+        self._out.write(MCAP0_MAGIC)
