@@ -1,9 +1,10 @@
 """The fast output side of ``post`` writes exactly what the straightforward one does.
 
-The reference is the documented dicts through ``json.dumps``, one ``Writer.add_message`` per message,
-in the order ``post`` has always written them: the joint-stream batches (base64 by ``base64``) and
-the viewing channels (joint states of a block, then tool pose and frame per kept sample, a log
-message per executed G-code line).
+The reference is the documented dicts through ``json.dumps``, one ``mcap.writer.Writer.add_message``
+per message (mcap's writer, not :class:`~modpkm_cnc.output.mcap_file.McapWriter`), in the order
+``post`` has always written them: the joint-stream batches (base64 by ``base64``) and the viewing
+channels (joint states of a block, then tool pose and frame per kept sample, a log message per
+executed G-code line).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from modpkm_cnc.output import JointStreamWriter, read_joint_stream
+from modpkm_cnc.output import JointStreamWriter, mcap_writer, read_joint_stream
+from modpkm_cnc.output.mcap_file import McapWriter
 from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
 from modpkm_cnc.output.viewing import (
     JOINT_STATES_TOPIC,
@@ -45,6 +47,7 @@ class _PlainStream(JointStreamWriter):
     """Batches as the documented dict through ``json.dumps``."""
 
     def write(self, t, q, qd, qdd) -> None:
+        assert isinstance(self.mcap, Writer)  # mcap's, put in by the test
         for i in range(0, len(t), self.batch_size):
             sl = slice(i, i + self.batch_size)
             ns = round(float(t[i]) * 1e9)
@@ -116,6 +119,7 @@ def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, progr
     fast = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "fast.mcap")
     monkeypatch.setattr(POST, "JointStreamWriter", _PlainStream)
     monkeypatch.setattr(POST, "ViewingChannels", _PlainView)
+    monkeypatch.setattr(mcap_writer, "McapWriter", Writer)
     plain = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "plain.mcap")
     assert fast.samples == plain.samples > 1000
     got, want = _content(tmp_path / "fast.mcap"), _content(tmp_path / "plain.mcap")
@@ -164,7 +168,7 @@ def test_batches_are_json_dumps_of_the_documented_dict(tmp_path, batch):
 
 def _view_messages(cls, poses: np.ndarray) -> list[tuple]:
     out = io.BytesIO()
-    w = Writer(out)
+    w = (Writer if cls is _PlainView else McapWriter)(out)
     w.start()
     view = cls(w, ["q1"], 1000.0, axes=("X", "Y", "Z", "A", "B"), rate=1000.0)
     n = len(poses)
