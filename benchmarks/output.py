@@ -18,6 +18,11 @@ Programs (origin from ``fit_origin``): ``vcarve_cereal.ngc`` (long lines),
 
 Every message (topic, log time, publish time, sequence, data), the metadata (less the compute time
 and the output's name) and the attachments' data of the two posted files are checked to be equal.
+
+A second table: µs per message of ``McapWriter.add_messages`` (blocks of 1 to 1000 messages on two
+channels, interleaved, as ``/tool_pose`` and ``/tf``) against one ``mcap.writer.Writer.add_message``
+each, 100,000 messages of ~250 bytes, chunks compressed as they fill (the same work on both sides; the
+last chunk and the summary are not timed); the two files are checked to be equal byte for byte.
 """
 
 from __future__ import annotations
@@ -40,8 +45,10 @@ REPO = _HERE.parent
 sys.path.insert(0, str(REPO))
 
 from mcap.reader import make_reader  # noqa: E402
+from mcap.writer import Writer  # noqa: E402
 
 from modpkm_cnc.output import mcap_writer, viewing  # noqa: E402
+from modpkm_cnc.output.mcap_file import McapWriter  # noqa: E402
 from modpkm_cnc.planning import sampling  # noqa: E402
 from modpkm_cnc.planning.post import PostOptions, fit_origin  # noqa: E402
 
@@ -134,6 +141,55 @@ def content(path: Path) -> tuple:
     return messages, metadata, attachments
 
 
+def _messages(n: int) -> tuple[list[int], list[int], list[bytes]]:
+    """Channels (1, 2, 1, 2, ...), log times (ns, two messages each 20 ms) and ~250-byte JSON texts."""
+    template = (b'{"timestamp": {"sec": %d, "nsec": %d}, "parent_frame_id": "machine", '
+                b'"child_frame_id": "tool", "translation": {"x": %r, "y": %r, "z": %r}, '
+                b'"rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}')
+    texts = [template % (i // 100, i % 100 * 10_000_000, i * 1e-4, i * 2e-4 + 0.1, 0.05 - i * 1e-5)
+             for i in range(n)]
+    return [1 + i % 2 for i in range(n)], [i // 2 * 20_000_000 for i in range(n)], texts
+
+
+def _add_time(block: int | None, channels, times, datas) -> tuple[float, bytes]:
+    """CPU s of adding the messages (by ``add_messages`` in blocks of ``block``, or one
+    ``Writer.add_message`` each when None), and the file."""
+    out = io.BytesIO()
+    w = Writer(out) if block is None else McapWriter(out)
+    w.start()
+    for topic in ("/tool_pose", "/tf"):
+        w.register_channel(topic, "json", 0)
+    seqs = [i // 2 for i in range(len(datas))]
+    start = time.process_time()
+    if block is None:
+        for args in zip(channels, times, datas, times, seqs, strict=True):
+            w.add_message(*args)
+    else:
+        for i in range(0, len(datas), block):
+            sl = slice(i, i + block)
+            w.add_messages(channels[sl], times[sl], datas[sl], seqs[sl])
+    took = time.process_time() - start
+    w.finish()
+    return took, out.getvalue()
+
+
+def message_table(repeat: int, n: int = 100_000) -> list[str]:
+    """Rows of µs per message of the bulk path against ``Writer.add_message``, medians of ``repeat``."""
+    messages = _messages(n)
+    rows = ["| messages per add_messages call | add_message µs | add_messages µs | speed-up | same bytes |",
+            "|---:|---:|---:|---:|---|"]
+    for block in (1, 10, 100, 1000):
+        ref, bulk, same = [], [], True
+        for _ in range(repeat):
+            (a, want), (b, got) = _add_time(None, *messages), _add_time(block, *messages)
+            ref.append(a / n * 1e6)
+            bulk.append(b / n * 1e6)
+            same = same and got == want
+        a, b = statistics.median(ref), statistics.median(bulk)
+        rows.append(f"| {block} | {a:.2f} | {b:.2f} | {a / b:.1f}× | {'yes' if same else 'NO'} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--against", default="main", help="git revision of the peer (main)")
@@ -179,12 +235,16 @@ def main() -> None:
         "| post this tree | same file content |",
         "|---|---:|---:|---:|---:|---:|---:|---|",
         *rows,
+        "",
+        f"MCAP messages: µs per message (CPU), median of {args.repeat}.",
+        "",
+        *message_table(args.repeat),
     ]
     text = "\n".join(table) + "\n"
     print(text)
     if args.output:
         args.output.write_text(text)
-    if not same_all:
+    if not same_all or "| NO |" in text:
         sys.exit(1)
 
 

@@ -3,13 +3,16 @@
 :class:`McapWriter` is mcap's ``Writer`` with the defaults this project uses (zstd chunks of
 ``chunk_size`` bytes, every index, summary CRC, no data-section CRC) and one addition,
 :meth:`McapWriter.add_messages`: many messages in one call, for well under a microsecond each where
-``Writer.add_message`` costs about four (a ``Message`` dataclass, a ``RecordBuilder`` write per field,
-statistics and index updates per message). The file is the same as adding the messages one by one
-with ``Writer.add_message``: the same chunk boundaries (a chunk is closed right after the message that
+``Writer.add_message`` costs about three (a ``Message`` dataclass, a ``RecordBuilder`` write per field,
+statistics and index updates per message): the message headers are packed by one ``struct`` call
+each in a ``map``, the records joined once per chunk, the message indexes and statistics worked out
+once per chunk (numpy). The file is the same as adding the messages one by one with
+``Writer.add_message``: the same chunk boundaries (a chunk is closed right after the message that
 takes it over ``chunk_size``), message indexes, statistics and summary (``tests/test_mcap_file.py``).
 
 The cold records (header, schemas, channels, chunks, attachments, metadata, summary) are written by
-``mcap.records``; only the message records and message indexes are packed here.
+``mcap.records``; only the message records and message indexes are packed here. Like mcap's writer,
+it keeps every chunk index in memory, and the open chunk's records until the chunk is written.
 """
 
 from __future__ import annotations
@@ -18,9 +21,10 @@ import struct
 import zlib
 from bisect import bisect_right
 from collections.abc import Sequence
-from itertools import accumulate, compress, repeat
+from itertools import accumulate, repeat
 from typing import IO
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -56,53 +60,36 @@ def _record(record: McapRecord) -> bytes:
 
 
 class _Chunk:
-    """The records of the open chunk and its message indexes (as mcap's ``ChunkBuilder``)."""
+    """The records of the open chunk and what its index and the statistics need of its messages."""
 
     def __init__(self) -> None:
         self.records: list[bytes] = []
         self.size = 0  # bytes in records
-        self.messages = 0
-        self.start_time = 0  # ns, over its messages
-        self.end_time = 0
-        self.index: dict[int, tuple[list[int], list[int]]] = {}  # channel id: log times, offsets
+        self.channels: list[int] = []  # of its messages, in order
+        self.times: list[int] = []  # log times, ns
+        self.offsets: list[int] = []  # of the message records in the chunk
 
     def add(self, records: list[bytes], size: int) -> None:
         self.records += records
         self.size += size
 
-    def add_messages(self, channels: list[int], times: list[int], offsets: list[int]) -> None:
-        """Index messages on ``channels`` at log ``times`` (ns) whose records start at ``offsets``."""
-        if self.messages == 0:
-            self.start_time = min(times)
-        else:
-            self.start_time = min(self.start_time, *times)
-        self.end_time = max(self.end_time, *times)
-        self.messages += len(times)
-        distinct = dict.fromkeys(channels)
-        for channel in distinct:
-            entry_times, entry_offsets = self.index.setdefault(channel, ([], []))
-            if len(distinct) == 1:
-                entry_times += times
-                entry_offsets += offsets
-            else:
-                on = list(map(channel.__eq__, channels))
-                entry_times += compress(times, on)
-                entry_offsets += compress(offsets, on)
+    def add_messages(self, records: list[bytes], starts: list[int], channels: list[int],
+                     times: list[int]) -> None:
+        """Message ``records`` (header, data, header, data ...) starting at ``starts`` (from any origin,
+        one more for the end of the last) on ``channels`` at log ``times`` (ns)."""
+        self.channels += channels
+        self.times += times
+        self.offsets += map((self.size - starts[0]).__add__, starts[:-1])
+        self.add(records, starts[-1] - starts[0])
 
-    def message_indexes(self, offset: int) -> tuple[dict[int, int], bytes]:
-        """The message index records, for a chunk whose indexes start at ``offset`` in the file, and
-        their offsets by channel."""
-        offsets: dict[int, int] = {}
-        records: list[bytes] = []
-        for channel, (times, starts) in self.index.items():
-            offsets[channel] = offset
-            entries: list = [None] * (2 * len(times))
-            entries[::2], entries[1::2] = times, starts
-            length = 8 * len(entries)
-            records += (_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + length, channel, length),
-                        struct.pack(f"<{len(entries)}Q", *entries))
-            offset += _MESSAGE_INDEX.size + length
-        return offsets, b"".join(records)
+    def by_channel(self) -> list[tuple[int, np.ndarray]]:
+        """(channel id, entries (n, 2) log time, offset) of each channel in order of its first message,
+        entries in message order (mcap's message index)."""
+        channels = np.array(self.channels)
+        ids, first = np.unique(channels, return_index=True)
+        entries = np.column_stack([np.array(self.times, dtype=np.uint64),
+                                   np.array(self.offsets, dtype=np.uint64)])
+        return [(channel, entries[channels == channel]) for channel in ids[np.argsort(first)].tolist()]
 
 
 def add_messages(writer, channel_ids: int | Sequence[int], log_times: Sequence[int], datas: Sequence[bytes],
@@ -133,8 +120,9 @@ class McapWriter:
         self._chunk_indexes: list[ChunkIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._message_counts: dict[int, int] = {}  # channel id: messages, in order of the first
-        self._messages = 0
+        # statistics of the chunks written (every message is in one): channel id: messages, in order of
+        # the first message
+        self._message_counts: dict[int, int] = {}
         self._start_time = 0  # ns, over all messages
         self._end_time = 0
         self._chunks = 0
@@ -189,52 +177,53 @@ class McapWriter:
         records[::2] = map(_MESSAGE.pack, repeat(Opcode.MESSAGE, n), lengths, channels, seqs, times, publish)
         records[1::2] = datas
         starts = list(accumulate(map((9).__add__, lengths), initial=0))  # from the first; then the end
-        self._count(channels, times)
         first = 0
         while first < n:
             chunk = self._chunk
             # mcap closes the chunk right after the first message that takes it over chunk_size
             last = min(bisect_right(starts, self.chunk_size - chunk.size + starts[first], first + 1), n)
-            chunk.add_messages(channels[first:last], times[first:last],
-                               list(map((chunk.size - starts[first]).__add__, starts[first:last])))
-            chunk.add(records[2 * first:2 * last], starts[last] - starts[first])
+            chunk.add_messages(records[2 * first:2 * last], starts[first:last + 1], channels[first:last],
+                               times[first:last])
             if chunk.size > self.chunk_size:
                 self._finish_chunk()
             first = last
 
-    def _count(self, channels: list[int], times: list[int]) -> None:
-        """The statistics of messages on ``channels`` at ``times``."""
-        if self._messages == 0:
-            self._start_time = min(times)
-        else:
-            self._start_time = min(self._start_time, *times)
-        self._end_time = max(self._end_time, *times)
-        self._messages += len(times)
-        counts = self._message_counts
-        for channel in dict.fromkeys(channels):  # in order of first appearance, as mcap's
-            counts[channel] = counts.get(channel, 0) + channels.count(channel)
-
     def _finish_chunk(self) -> None:
         """Write the open chunk (if it has messages) and its message indexes; open a new one."""
         chunk = self._chunk
-        if chunk.messages == 0:
+        if not chunk.times:
             return
-        self._chunks += 1
+        start_time, end_time = min(chunk.times), max(chunk.times)
+        self._count(start_time, end_time)
         data = b"".join(chunk.records)
         compressed = zstandard.compress(data)
-        record = Chunk(compression="zstd", data=compressed, message_start_time=chunk.start_time,
-                       message_end_time=chunk.end_time, uncompressed_crc=zlib.crc32(data),
+        record = Chunk(compression="zstd", data=compressed, message_start_time=start_time,
+                       message_end_time=end_time, uncompressed_crc=zlib.crc32(data),
                        uncompressed_size=len(data))
         start = self._out.tell()
         written = self._write(_record(record))
-        index = ChunkIndex(message_start_time=chunk.start_time, message_end_time=chunk.end_time,
+        index = ChunkIndex(message_start_time=start_time, message_end_time=end_time,
                            chunk_start_offset=start, chunk_length=written, message_index_offsets={},
                            message_index_length=0, compression="zstd", compressed_size=len(compressed),
                            uncompressed_size=len(data))
-        offsets, indexes = chunk.message_indexes(self._out.tell())
-        index.message_index_offsets, index.message_index_length = offsets, self._write(indexes)
+        offset = self._out.tell()
+        indexes: list[bytes] = []
+        for channel, entries in chunk.by_channel():
+            index.message_index_offsets[channel] = offset
+            length = entries.nbytes
+            indexes += (_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + length, channel, length),
+                        entries.astype("<u8").tobytes())
+            offset += _MESSAGE_INDEX.size + length
+            self._message_counts[channel] = self._message_counts.get(channel, 0) + len(entries)
+        index.message_index_length = self._write(b"".join(indexes))
         self._chunk_indexes.append(index)
         self._chunk = _Chunk()
+
+    def _count(self, start_time: int, end_time: int) -> None:
+        """The file's statistics with a chunk of messages from ``start_time`` to ``end_time`` (ns)."""
+        self._start_time = start_time if self._chunks == 0 else min(self._start_time, start_time)
+        self._end_time = max(self._end_time, end_time)
+        self._chunks += 1
 
     def _write(self, data: bytes) -> int:
         self._out.write(data)
@@ -265,7 +254,7 @@ class McapWriter:
         statistics = Statistics(
             attachment_count=len(self._attachment_indexes), channel_count=len(self._channels),
             channel_message_counts=self._message_counts, chunk_count=self._chunks,
-            message_count=self._messages, metadata_count=len(self._metadata_indexes),
+            message_count=sum(self._message_counts.values()), metadata_count=len(self._metadata_indexes),
             message_start_time=self._start_time, message_end_time=self._end_time,
             schema_count=len(self._schemas))
         groups = ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
