@@ -35,6 +35,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zlib
 from collections import Counter
 from pathlib import Path
 
@@ -44,6 +45,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 REPO = _HERE.parent
 sys.path.insert(0, str(REPO))
 
+import zstandard  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import Writer  # noqa: E402
 
@@ -187,7 +189,13 @@ def message_table(repeat: int, n: int = 100_000) -> list[str]:
             same = same and got == want
         a, b = statistics.median(ref), statistics.median(bulk)
         rows.append(f"| {block} | {a:.2f} | {b:.2f} | {a / b:.1f}× | {'yes' if same else 'NO'} |")
-    return rows
+    blob = b"".join(messages[2])
+    start = time.process_time()
+    zlib.crc32(blob)
+    zstandard.compress(blob)
+    shared = (time.process_time() - start) / n * 1e6
+    return [*rows, "", f"Of each: {shared:.2f} µs compressing the chunks (zstd) and their CRC, the same work "
+                       "on both sides."]
 
 
 def main() -> None:
