@@ -97,8 +97,7 @@ def test_bytes_are_those_of_mcaps_writer_and_read_back(data):
     got = _write(McapWriter(ours, chunk_size=chunk_size), ops, ours)
     want = _write(Writer(theirs, chunk_size=chunk_size), _expand(ops), theirs)
     assert got == want
-    messages = [args for name, args in _expand(ops) if name == "add_message"]
-    expected = [(ch, log, d, pub, seq) for ch, log, d, pub, seq in messages]  # in file order
+    expected = [args for name, args in _expand(ops) if name == "add_message"]  # in file order
     for reader in (SeekingReader(io.BytesIO(got), validate_crcs=True),
                    NonSeekingReader(_Unseekable(got), validate_crcs=True)):
         read = [(c.id, m.log_time, m.data, m.publish_time, m.sequence)

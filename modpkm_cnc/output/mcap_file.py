@@ -150,13 +150,19 @@ class McapWriter:
 
     def _add_to_chunk(self, record: bytes) -> None:
         self._chunk.add([record], len(record))
+        self._finish_full_chunk()
+
+    def _finish_full_chunk(self) -> None:
         if self._chunk.size > self.chunk_size:
             self._finish_chunk()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         """One message (times in ns), as ``Writer.add_message``."""
-        self.add_messages(channel_id, [log_time], [data], [sequence], [publish_time])
+        header = _MESSAGE.pack(Opcode.MESSAGE, _FIELDS + len(data), channel_id, sequence, log_time,
+                               publish_time)
+        self._chunk.add_messages([header, data], [0, len(header) + len(data)], [channel_id], [log_time])
+        self._finish_full_chunk()
 
     def add_messages(self, channel_ids: int | Sequence[int], log_times: Sequence[int],
                      datas: Sequence[bytes], sequences: Sequence[int],
@@ -184,8 +190,7 @@ class McapWriter:
             last = min(bisect_right(starts, self.chunk_size - chunk.size + starts[first], first + 1), n)
             chunk.add_messages(records[2 * first:2 * last], starts[first:last + 1], channels[first:last],
                                times[first:last])
-            if chunk.size > self.chunk_size:
-                self._finish_chunk()
+            self._finish_full_chunk()
             first = last
 
     def _finish_chunk(self) -> None:
