@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from jsonref import Measured, dumps
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
@@ -67,7 +68,7 @@ class _PlainView(ViewingChannels):
     """The per-sample channels and the log as dicts through ``json.dumps``, one message at a time."""
 
     def _put(self, topic, ns, msg) -> None:
-        self.writer.add_message(self._channels[topic], ns, json.dumps(msg).encode(), ns, self._seq[topic])
+        self.writer.add_message(self._channels[topic], ns, dumps(msg).encode(), ns, self._seq[topic])
         self._seq[topic] += 1
 
     def write(self, t, q, qd, qdd, poses=None) -> None:
@@ -75,16 +76,18 @@ class _PlainView(ViewingChannels):
         self.samples += len(t)
         for i in keep:
             self._put(JOINT_STATES_TOPIC, _stamp(t[i])[0], {"timestamp": _stamp(t[i])[1], "joints": [
-                {"name": n, "position": float(q[i, j]) * 1e-3, "velocity": float(qd[i, j]) * 1e-3,
-                 "acceleration": float(qdd[i, j]) * 1e-3} for j, n in enumerate(self.joint_names)]})
+                {"name": n, "position": Measured(float(q[i, j]) * 1e-3),
+                 "velocity": Measured(float(qd[i, j]) * 1e-3),
+                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.joint_names)]})
         if not keep:
             return
         poses = self.machine.forward(q[keep], check=False) if poses is None else poses[keep]
         for i, pose in zip(keep, poses, strict=True):
             ns, stamp = _stamp(t[i])
             axis = dict(zip(self.axes, pose.tolist(), strict=True))
-            xyz = {c: axis.get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
-            rot = dict(zip("xyzw", tool_quaternions(pose[None], self.axes)[0].tolist(), strict=True))
+            xyz = {c: Measured(axis.get(c.upper(), 0.0) * 1e-3) for c in "xyz"}
+            quaternion = tool_quaternions(pose[None], self.axes)[0].tolist()
+            rot = dict(zip("xyzw", map(Measured, quaternion), strict=True))
             self._put(TOOL_POSE_TOPIC, ns, {"timestamp": stamp, "frame_id": "machine",
                                             "pose": {"position": xyz, "orientation": rot}})
             self._put(TF_TOPIC, ns, {"timestamp": stamp, "parent_frame_id": "machine",

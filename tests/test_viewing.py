@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from jsonref import Measured, dumps
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from test_verify_support import posted
@@ -84,8 +85,8 @@ def test_joint_states_are_the_decimated_stream_in_si_units(viewed):
     vel = np.array([[j["velocity"] for j in json.loads(m.data)["joints"]] for _, _, m in items])
     names = [j["name"] for j in json.loads(items[0][2].data)["joints"]]
     assert tuple(names) == rec.joint_names
-    np.testing.assert_allclose(pos, rec.q[k] / 1000.0, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(vel, rec.qd[k] / 1000.0, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(pos, rec.q[k] / 1000.0, rtol=5e-9, atol=0)  # 9 significant digits
+    np.testing.assert_allclose(vel, rec.qd[k] / 1000.0, rtol=5e-9, atol=0)
     times = np.array([m.log_time for _, _, m in items])
     np.testing.assert_array_equal(times, np.round(rec.t[k] * 1e9).astype(np.int64))
     stamp = json.loads(items[3][2].data)["timestamp"]
@@ -204,8 +205,9 @@ def test_cli_view(tmp_path, capsys):
 
 
 class _Reference:
-    """The messages of the viewing channels as the documented dicts through ``json.dumps`` one by one
-    (the straightforward implementation that ViewingChannels' formatted text must equal byte for byte):
+    """The messages of the viewing channels as the documented dicts through ``json.dumps`` one by one,
+    measured numbers in 9 digits (:mod:`jsonref`; the straightforward implementation that
+    ViewingChannels' formatted text must equal byte for byte):
     (topic, log time, sequence, data) in writing order."""
 
     def __init__(self, joint_names, servo_rate, axes, machine=None, program="", source_lines=()):
@@ -214,7 +216,7 @@ class _Reference:
         self.samples, self.last_line, self.out, self.seq = 0, -1, [], {}
 
     def add(self, topic, ns, msg):
-        self.out.append((topic, ns, self.seq.setdefault(topic, 0), json.dumps(msg).encode()))
+        self.out.append((topic, ns, self.seq.setdefault(topic, 0), dumps(msg).encode()))
         self.seq[topic] += 1
 
     @staticmethod
@@ -228,16 +230,18 @@ class _Reference:
         for i in keep:
             ns, stamp = self.stamp(t[i])
             self.add("/joint_states", ns, {"timestamp": stamp, "joints": [
-                {"name": n, "position": float(q[i, j]) * 1e-3, "velocity": float(qd[i, j]) * 1e-3,
-                 "acceleration": float(qdd[i, j]) * 1e-3} for j, n in enumerate(self.names)]})
+                {"name": n, "position": Measured(float(q[i, j]) * 1e-3),
+                 "velocity": Measured(float(qd[i, j]) * 1e-3),
+                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.names)]})
         if poses is None and self.machine is not None and keep:
             poses = np.full((len(t), len(self.axes)), np.nan)
             poses[keep] = self.machine.forward(q[keep], check=False)
         for i in keep if poses is not None else ():
             ns, stamp = self.stamp(t[i])
             pose = dict(zip(self.axes, poses[i].tolist(), strict=True))
-            xyz = {c: pose.get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
-            rot = dict(zip("xyzw", tool_quaternions(poses[i : i + 1], self.axes)[0].tolist(), strict=True))
+            xyz = {c: Measured(pose.get(c.upper(), 0.0) * 1e-3) for c in "xyz"}
+            rot = dict(zip("xyzw", map(Measured, tool_quaternions(poses[i : i + 1], self.axes)[0].tolist()),
+                           strict=True))
             self.add("/tool_pose", ns, {"timestamp": stamp, "frame_id": "machine",
                                         "pose": {"position": xyz, "orientation": rot}})
             self.add("/tf", ns, {"timestamp": stamp, "parent_frame_id": "machine", "child_frame_id": "tool",
@@ -256,8 +260,8 @@ class _Reference:
                               "file": self.program, "line": line})
 
     def path(self, poses):
-        points = [{c: dict(zip(self.axes, p, strict=True)).get(c.upper(), 0.0) * 1e-3 for c in "xyz"}
-                  for p in poses.tolist()]
+        points = [{c: Measured(dict(zip(self.axes, p, strict=True)).get(c.upper(), 0.0) * 1e-3)
+                   for c in "xyz"} for p in poses.tolist()]
         identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
         line = {"type": 0, "pose": identity, "thickness": 2.0, "scale_invariant": True, "points": points,

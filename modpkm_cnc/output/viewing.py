@@ -73,13 +73,21 @@ def _literal(value: str) -> str:
     return json.dumps(value).replace("%", "%%")
 
 
+# Measured values (positions, velocities, accelerations, quaternions, path points) are written with
+# 9 significant digits: a nanometre on a metre, far below what a plot or a 3D panel shows, and about a
+# third of the time and two thirds of the text of the shortest round-trip repr (which was an eighth of
+# a whole post on long-line programs).
+NUMBER = "%.9g"
+
+
 def _fields(keys: str) -> str:
-    return ", ".join(f'"{k}": %r' for k in keys)
+    return ", ".join(f'"{k}": {NUMBER}' for k in keys)
 
 
-# The messages are json.dumps of the documented dicts, byte for byte (default separators, floats as
-# repr): written as %-templates so that a block of messages is one format operation, not a json.dumps
-# of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference).
+# The messages are json.dumps of the documented dicts, byte for byte (default separators), but for
+# the measured numbers (NUMBER): written as %-templates so that a block of messages is one format
+# operation, not a json.dumps of nested dicts per message (tests/test_viewing.py keeps the dicts as
+# the reference).
 _STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
 # /tool_pose and /tf after their stamp, around the position and orientation texts (f-strings: a
 # %-template costs more per %s than the whole f-string)
@@ -103,7 +111,7 @@ def _format(template: str, rows: Sequence) -> list[str]:
 
 def _format_changes(template: str, rows: np.ndarray) -> list[str]:
     """:func:`_format` of ``rows`` (n, conversions) with a row equal bit for bit to the one before it
-    formatted only once (a 3-axis machine's tool orientation never changes; float repr dominates)."""
+    formatted only once (a 3-axis machine's tool orientation never changes; formatting dominates)."""
     bits = np.ascontiguousarray(rows, dtype=float).view(np.int64)
     new = np.ones(len(rows), dtype=bool)
     new[1:] = (bits[1:] != bits[:-1]).any(axis=1)
@@ -162,7 +170,7 @@ class ViewingChannels:
         self._last_line = -1
         self._path: list[np.ndarray] = []
         self._joints = _STAMP + '"joints": [' + ", ".join(
-            f'{{"name": {_literal(n)}, "position": %r, "velocity": %r, "acceleration": %r}}'
+            f'{{"name": {_literal(n)}, "position": {NUMBER}, "velocity": {NUMBER}, "acceleration": {NUMBER}}}'
             for n in self.joint_names) + "]}"
 
     def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
