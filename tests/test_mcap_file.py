@@ -139,6 +139,27 @@ def test_chunks_close_after_the_message_that_fills_them():
     assert summary.statistics.message_start_time == 0 and summary.statistics.message_end_time == 100
 
 
+def test_another_zstd_level_changes_only_the_compressed_chunks():
+    """Level 1 (what post uses): the same messages and summary read back, other chunk bytes."""
+    rng = np.random.default_rng(1)
+    datas = [rng.integers(0, 8, rng.integers(1, 3000)).astype(np.uint8).tobytes() for _ in range(3000)]
+    files = {}
+    for level in (3, 1):
+        out = io.BytesIO()
+        w = McapWriter(out, chunk_size=100_000, level=level)
+        w.start()
+        ch = w.register_channel("/a", "raw", 0)
+        w.add_messages(ch, list(range(len(datas))), datas, list(range(len(datas))))
+        w.finish()
+        files[level] = out.getvalue()
+    reads = {level: [(m.log_time, m.data) for _, _, m in SeekingReader(io.BytesIO(f), validate_crcs=True)
+                     .iter_messages(log_time_order=False)] for level, f in files.items()}
+    assert reads[1] == reads[3] == [(i, d) for i, d in enumerate(datas)]
+    sizes = {level: [c.compressed_size for c in SeekingReader(io.BytesIO(f)).get_summary().chunk_indexes]
+             for level, f in files.items()}
+    assert len(sizes[1]) == len(sizes[3]) > 10 and sizes[1] != sizes[3]
+
+
 def test_bad_values_raise_before_anything_is_written():
     out = io.BytesIO()
     w = McapWriter(out)

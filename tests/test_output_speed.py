@@ -122,7 +122,7 @@ def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, progr
     fast = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "fast.mcap")
     monkeypatch.setattr(POST, "JointStreamWriter", _PlainStream)
     monkeypatch.setattr(POST, "ViewingChannels", _PlainView)
-    monkeypatch.setattr(mcap_writer, "McapWriter", Writer)
+    monkeypatch.setattr(mcap_writer, "McapWriter", lambda out, level: Writer(out))  # mcap's own zstd level
     plain = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "plain.mcap")
     assert fast.samples == plain.samples > 1000
     got, want = _content(tmp_path / "fast.mcap"), _content(tmp_path / "plain.mcap")

@@ -109,11 +109,15 @@ def add_messages(writer, channel_ids: int | Sequence[int], log_times: Sequence[i
 class McapWriter:
     """Writes an MCAP file to the binary stream ``output`` as ``mcap.writer.Writer(output,
     chunk_size=chunk_size)`` does (its other options at their defaults), with the same methods and a
-    bulk :meth:`add_messages`. Offsets in the file are ``output.tell()`` based, as mcap's."""
+    bulk :meth:`add_messages`. Offsets in the file are ``output.tell()`` based, as mcap's. ``level``
+    is the chunks' zstd level: 3 is mcap's (the same bytes); another level changes only the compressed
+    chunk data and the sizes and offsets that follow from it."""
 
-    def __init__(self, output: IO[bytes], *, chunk_size: int = 1024 * 1024) -> None:
+    def __init__(self, output: IO[bytes], *, chunk_size: int = 1024 * 1024, level: int = 3) -> None:
         self._out = output
         self.chunk_size = chunk_size
+        # zstd's default level 3 is mcap's; level 1 compresses about twice as fast
+        self._compress = zstandard.ZstdCompressor(level=level).compress
         self._chunk = _Chunk()
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
@@ -201,7 +205,7 @@ class McapWriter:
         start_time, end_time = min(chunk.times), max(chunk.times)
         self._count(start_time, end_time)
         data = b"".join(chunk.records)
-        compressed = zstandard.compress(data)
+        compressed = self._compress(data)
         record = Chunk(compression="zstd", data=compressed, message_start_time=start_time,
                        message_end_time=end_time, uncompressed_crc=zlib.crc32(data),
                        uncompressed_size=len(data))

@@ -38,6 +38,9 @@ JOB_METADATA = "modpkm.job"
 SUMMARY_METADATA = "modpkm.summary"
 PROFILE = "modpkm-cnc"
 BATCH_SIZE = 1000
+# zstd level 1, not mcap's 3: compression was a sixth of a whole post on long-line programs and level 1
+# halves it, for files 2-16 % larger (measured on corpus CAM programs; see docs/post.md)
+ZSTD_LEVEL = 1
 
 _F8 = {"type": "string", "contentEncoding": "base64"}
 
@@ -119,7 +122,7 @@ class JointStreamWriter:
         os.chmod(fd, file_mode())  # mkstemp makes 0600; an output file gets the usual umask mode
         self._file = os.fdopen(fd, "wb")
         try:
-            self._writer = McapWriter(self._file)
+            self._writer = McapWriter(self._file, level=ZSTD_LEVEL)
             self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
             schema = self._writer.register_schema(
                 JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
