@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from modpkm_cnc.planning.kernels import worst_ratios
+from modpkm_cnc.planning.kernels import block_stats, worst_ratios
 
 
 def reference(x, u, dq, ddq, vmax, amax, points):
@@ -38,3 +38,40 @@ def test_a_nan_anywhere_in_a_group_makes_its_ratio_nan_as_in_numpy():
     ref = reference(x, u, dq, ddq, one, one, 2)
     assert np.isnan(got[0]) and got[1] == 2.0 and np.isnan(got[2])
     np.testing.assert_array_equal(got, ref)
+
+
+def stats_reference(dq, ddq, vlim, alim, prev_acc, dt):
+    """The sampled check's numpy formulation (checks.check_block before the kernel)."""
+    worst, at = [], []
+    for values, limit in ((dq, vlim), (ddq, alim)):
+        ratio = np.abs(values) / limit
+        k, j = np.unravel_index(np.argmax(ratio), ratio.shape)
+        worst.append(ratio[k, j])
+        at.append((k, j))
+    acc = ddq if prev_acc is None else np.vstack([prev_acc[None], ddq])
+    jerk = (np.abs(np.diff(acc, axis=0)) / dt).max(axis=0) if acc.shape[0] > 1 else None
+    return np.array(worst), np.array(at), np.stack([np.abs(dq).max(axis=0), np.abs(ddq).max(axis=0)]), jerk
+
+
+@pytest.mark.parametrize(("n", "with_prev", "nan_at"), [(1, False, None), (1, True, None), (777, False, None),
+                                                        (777, True, (5, 1)), (40, False, (0, 2))])
+def test_block_stats_are_the_numpy_check_bit_for_bit(n, with_prev, nan_at):
+    rng = np.random.default_rng(n)
+    nj = 3
+    dq, ddq = rng.normal(0, 50, (n, nj)), rng.normal(0, 900, (n, nj))
+    dq[rng.random((n, nj)) < 0.05] = -0.0
+    if nan_at is not None:
+        ddq[nan_at] = np.nan  # a NaN is found first by argmax and propagates through the maxima
+    vlim, alim = np.array([100.0, 80.0, 120.0]), np.array([1000.0, 2000.0, 1500.0])
+    prev = rng.normal(0, 900, nj) if with_prev else None
+    worst, at, peak, jerk = block_stats(dq, ddq, vlim, alim, prev, 1e-3)
+    ref_worst, ref_at, ref_peak, ref_jerk = stats_reference(dq, ddq, vlim, alim, prev, 1e-3)
+    np.testing.assert_array_equal(worst, ref_worst)
+    np.testing.assert_array_equal(at, ref_at)
+    np.testing.assert_array_equal(peak, ref_peak)
+    if ref_jerk is None:
+        assert np.all(jerk == -np.inf)
+    else:
+        np.testing.assert_array_equal(jerk, ref_jerk)
+    if nan_at is not None:
+        assert np.isnan(worst[1]) and tuple(at[1]) == nan_at

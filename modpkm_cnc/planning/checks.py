@@ -13,7 +13,7 @@ import numpy as np
 
 from modpkm_cnc.errors import KinematicsError, PlanningError
 from modpkm_cnc.planning.joint_path import JointSpace
-from modpkm_cnc.planning.kernels import worst_ratios
+from modpkm_cnc.planning.kernels import block_stats, worst_ratios
 
 
 def piece_breaks(run) -> np.ndarray:
@@ -273,17 +273,16 @@ def check_block(
         return
     report.samples += s.size
     vlim, alim = limits if limits is not None else (report.vmax, report.amax)
-    for what, values, limit in (("velocity", dq, vlim), ("acceleration", ddq, alim)):
-        ratio = np.abs(values) / limit
-        k, j = np.unravel_index(np.argmax(ratio), ratio.shape)
-        if ratio[k, j] > 1 + tol:
+    worst, at, peak, jerk = block_stats(dq, ddq, vlim, alim, prev_acc, dt)
+    for m, (what, values, limit) in enumerate((("velocity", dq, vlim), ("acceleration", ddq, alim))):
+        k, j = at[m]
+        if worst[m] > 1 + tol:
             raise fail(run, file, s[k], f"actuator {report.joint_names[j]} {what} {values[k, j]:.6g} "
                        f"exceeds its limit {limit[j]:.6g} (after the margin) in the sampled trajectory")
-    report.max_vel = np.maximum(report.max_vel, np.abs(dq).max(axis=0))
-    report.max_acc = np.maximum(report.max_acc, np.abs(ddq).max(axis=0))
-    acc = ddq if prev_acc is None else np.vstack([prev_acc[None], ddq])
-    if acc.shape[0] > 1:
-        report.max_jerk = np.maximum(report.max_jerk, (np.abs(np.diff(acc, axis=0)) / dt).max(axis=0))
+    report.max_vel = np.maximum(report.max_vel, peak[0])
+    report.max_acc = np.maximum(report.max_acc, peak[1])
+    if s.size + (prev_acc is not None) > 1:
+        report.max_jerk = np.maximum(report.max_jerk, jerk)
     if feed_cap is not None:
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(np.isfinite(feed_cap), sd / feed_cap, 0.0)

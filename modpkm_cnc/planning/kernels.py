@@ -156,6 +156,44 @@ def worst_ratios(x, u, dq, ddq, vmax, amax, points: int = 1) -> np.ndarray:
     return compiled(_worst_ratios)(*arrays, int(points))
 
 
+def _block_stats(dq, ddq, vlim, alim, prev, has_prev, dt):  # pragma: no cover (compiled)
+    """See :func:`block_stats`. NaN handling as numpy's: argmax stops at the first NaN, maxima
+    propagate it."""
+    n, nj = dq.shape
+    worst = np.full(2, -math.inf)
+    at = np.zeros((2, 2), dtype=np.int64)  # (k, j) of the worst velocity, acceleration ratio
+    peak = np.full((2, nj), -math.inf)
+    jerk = np.full(nj, -math.inf)
+    for k in range(n):
+        for j in range(nj):
+            for m in range(2):
+                v = dq[k, j] if m == 0 else ddq[k, j]
+                a = abs(v)
+                r = a / (vlim[j] if m == 0 else alim[j])
+                w = worst[m]
+                if w == w and (r > w or r != r):  # the first NaN, else the first maximum
+                    worst[m], at[m, 0], at[m, 1] = r, k, j
+                if a > peak[m, j] or a != a:  # a NaN peak stays (nothing compares greater)
+                    peak[m, j] = a
+            if k > 0 or has_prev:
+                before = ddq[k - 1, j] if k > 0 else prev[j]
+                d = abs(ddq[k, j] - before) / dt
+                if d > jerk[j] or d != d:
+                    jerk[j] = d
+    return worst, at, peak, jerk
+
+
+def block_stats(dq, ddq, vlim, alim, prev_acc, dt: float):
+    """One pass over a block of samples' joint velocities and accelerations (n, nj): the worst
+    |q̇|/vlim and |q̈|/alim (2,) with their (sample, joint) (2, 2), the peaks |q̇| and |q̈| per joint
+    (2, nj), and the largest |Δq̈|/dt per joint (nj,) (-inf without two accelerations; ``prev_acc``
+    (nj,) or None: the acceleration before the block)."""
+    has_prev = prev_acc is not None
+    prev = np.zeros(dq.shape[1]) if prev_acc is None else prev_acc
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (dq, ddq, vlim, alim, prev))
+    return compiled(_block_stats)(*arrays, has_prev, float(dt))
+
+
 def warm() -> None:
     """Load (or compile) the kernels the planner runs (these, the path's, the kinematics'): a process
     about to fork planners does it once for all of them."""
@@ -168,6 +206,7 @@ def warm() -> None:
     ones = np.ones((2, 1))
     stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)
     worst_ratios(s, s, ones, ones, ones[0], ones[0])
+    block_stats(ones, ones, ones[0], ones[0], None, 1.0)
     moves = [Move(line=1, kind="feed", end=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), axes=frozenset("X"), feed=60.0)]
     for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
         if isinstance(item, Run):
