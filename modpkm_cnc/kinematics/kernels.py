@@ -110,7 +110,8 @@ def _inverse_jet(x, b_col, g_col, has_z, rotation, tool_length, plane_offset, se
             j = leg_joint[k]
             q[0, i, j] = g0 + sigma[k] * root
             q[1, i, j] = g1 + sigma[k] * half1 * inv_root
-            q[2, i, j] = g2 + sigma[k] * (half2 * inv_root - half1 * half1 * inv_root ** 3.0)
+            # cubed by products, as legs.solve_leg: pow() was a third of this kernel's time
+            q[2, i, j] = g2 + sigma[k] * (half2 * inv_root - half1 * half1 * (inv_root * inv_root * inv_root))
         if serial_joint >= 0:
             for o in range(3):
                 q[o, i, serial_joint] = rho_s[o]

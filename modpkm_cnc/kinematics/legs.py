@@ -71,7 +71,7 @@ def solve_leg(w: np.ndarray, e: np.ndarray, length: np.ndarray, sigma: np.ndarra
         if len(w) == 2:
             return Jet(rho, rho1), disc
         half2 = (g[1] * g[1] + g[0] * g[2]) - (dot(w[1], w[1]) + ww[2])  # disc'' / 2
-        rho2 = g[2] + sigma * (half2 * inv_root - half1 * half1 * inv_root**3)
+        rho2 = g[2] + sigma * (half2 * inv_root - half1 * half1 * (inv_root * inv_root * inv_root))  # not pow
     return Jet(rho, rho1, rho2), disc
 
 
