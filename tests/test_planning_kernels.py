@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from modpkm_cnc.planning.kernels import block_stats, worst_ratios
+from modpkm_cnc.planning.rows import row_max, row_min
 
 
 def reference(x, u, dq, ddq, vmax, amax, points):
@@ -75,3 +76,14 @@ def test_block_stats_are_the_numpy_check_bit_for_bit(n, with_prev, nan_at):
         np.testing.assert_array_equal(jerk, ref_jerk)
     if nan_at is not None:
         assert np.isnan(worst[1]) and tuple(at[1]) == nan_at
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (5, 3), (1000, 7), (3, 1)])
+def test_row_reductions_are_numpys(shape):
+    rng = np.random.default_rng(shape[0])
+    a = rng.normal(size=shape)
+    a[rng.random(shape) < 0.1] = -0.0
+    if shape[0] > 2:
+        a[2, -1] = np.nan  # propagates, as in np.max / np.min
+    np.testing.assert_array_equal(row_max(a), np.max(a, axis=1))
+    np.testing.assert_array_equal(row_min(a), np.min(a, axis=1))

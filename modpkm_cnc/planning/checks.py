@@ -14,6 +14,7 @@ import numpy as np
 from modpkm_cnc.errors import KinematicsError, PlanningError
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.kernels import block_stats, worst_ratios
+from modpkm_cnc.planning.rows import row_max
 
 
 def piece_breaks(run) -> np.ndarray:
@@ -223,7 +224,7 @@ def stage_ratios(
     _, x = _interior_of(s0, ds, sd0, u, feed_points)
     joint, feed = np.zeros(n), np.zeros(n)
     joint[idx] = j
-    feed[idx] = (np.sqrt(x).reshape(idx.size, feed_points) / inside_caps[idx]).max(axis=1)
+    feed[idx] = row_max(np.sqrt(x).reshape(idx.size, feed_points) / inside_caps[idx])
     return joint, feed
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.kernels import stage_passes
+from modpkm_cnc.planning.rows import row_min
 
 if TYPE_CHECKING:
     from modpkm_cnc.planning.checks import Extremes
@@ -98,7 +99,7 @@ class ToppFailure(Exception):
 def speed_caps(dq: np.ndarray, vmax: np.ndarray, feed_cap: np.ndarray) -> np.ndarray:
     """Largest ṡ² (mm²/s²) allowed at each point by the actuator speeds and the feed cap."""
     with np.errstate(divide="ignore"):
-        joint = np.min(vmax / np.abs(dq), axis=1)
+        joint = row_min(vmax / np.abs(dq))
     return np.minimum(joint, feed_cap) ** 2
 
 

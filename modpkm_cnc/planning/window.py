@@ -33,6 +33,7 @@ from modpkm_cnc.planning.checks import (
     subdivide,
 )
 from modpkm_cnc.planning.joint_path import JointSpace
+from modpkm_cnc.planning.rows import row_max, row_min
 from modpkm_cnc.planning.topp import (
     PlanOptions,
     RunPlan,
@@ -91,10 +92,10 @@ def run_gridpoints(space: JointSpace, opts: PlanOptions) -> np.ndarray:
         if k == 0:
             ends = dq[-2:], feed[-2:]
             dq, ddq, feed = dq[:-2], ddq[:-2], feed[:-2]
-        bend = np.abs(ddq).max(axis=1) / np.maximum(np.abs(dq).max(axis=1), 1e-300)
+        bend = row_max(np.abs(ddq)) / np.maximum(row_max(np.abs(dq)), 1e-300)
         n = np.maximum(np.ceil(length[sl] / ds_max), np.ceil(bend * length[sl] / opts.dtheta))
         xcap = speed_caps(dq, vmax, feed)
-        limited = blend[sl] & (np.max(np.abs(ddq) / amax, axis=1) * xcap >= 1.0)
+        limited = blend[sl] & (row_max(np.abs(ddq) / amax) * xcap >= 1.0)
         n = np.where(limited, np.maximum(n, opts.stages_per_limited_blend), n)
         counts[sl] = np.clip(n, opts.min_stages_per_piece, opts.max_stages_per_piece)
     grid = subdivide(b, counts)
@@ -112,7 +113,7 @@ def _end_grading(grid: np.ndarray, opts: PlanOptions, vmax: np.ndarray, amax: np
     ends = grid[[0, -1]]
     with np.errstate(divide="ignore"):
         speed = np.sqrt(speed_caps(dq, vmax, feed))
-        accel = np.min(amax / np.abs(dq), axis=1)
+        accel = row_min(amax / np.abs(dq))
     reach = speed**2 / (2 * accel) / 4
     first = np.diff(grid)[[0, -1]]
     points = []
@@ -290,7 +291,7 @@ class _Planner:
         x = w.feed**2
         with np.errstate(invalid="ignore"):
             chord = x[:-1, None] * (1 - f) + x[1:, None] * f
-            sag = np.nan_to_num(np.max(chord - c2, axis=1), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0)
+            sag = np.nan_to_num(row_max(chord - c2), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0)
         sag = np.where(sag <= FEED_SAG * np.minimum(x[:-1], x[1:]), sag, 0.0)
         drop = np.maximum(np.append(sag, 0.0), np.insert(sag, 0, 0.0))
         return np.sqrt(np.maximum(x - drop, 0.0))
