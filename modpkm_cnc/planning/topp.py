@@ -42,7 +42,8 @@ class PlanOptions:
     stages_per_limited_blend: int = 12  # on blends where the acceleration limits bind (run_gridpoints)
     min_stages_per_run: int = 32  # short runs are all acceleration: a coarse grid would cost ~1 % of time
     max_stages_per_piece: int = 20_000
-    window_stages: int = 600      # stages committed per window (the look-ahead adapts, see window.py)
+    window_stages: int = 1600     # stages committed per window (the look-ahead adapts, see window.py);
+                                  # 600 cost 11-16 % more planning time on dense CAM (re-checked look-ahead)
     max_window_stages: int = 20_000
     check_step: float = 0.5       # pose check spacing before planning, mm
     check_points_per_stage: int = 2  # interior points per stage of the planner's own limit check
