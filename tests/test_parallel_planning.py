@@ -146,3 +146,26 @@ def test_cancel_stops_the_planners_at_once(tmp_path):
 def test_planners_must_be_positive(tmp_path):
     with pytest.raises(PlanningError, match="planners"):
         post("stairs.ngc", "biglide2", tmp_path / "x.mcap", text=STAIRS, planners=0)
+
+
+def test_tasks_for_planner_processes_are_pickled_when_submitted():
+    # A ProcessPoolExecutor pickles on a feeder thread while post samples the runs before: a lazily
+    # cached attribute filled meanwhile on an object the tasks share (the machine's geometry) broke
+    # that pickling. The task now travels as the bytes it had when it was submitted.
+    import pickle
+
+    from modpkm_cnc.planning.parallel import _Pickled
+
+    m = load_machine("biglide3")
+    run = next(item for item in _items(STAIRS, m) if not isinstance(item, Stop))
+    task = RunTask(run, m, default_origin(m), PlanOptions(), "stairs.ngc")
+    wrapped = _Pickled(task)
+    m.geometry.__dict__["filled_later"] = 1.0  # what a cached property does after submission
+    try:
+        back = pickle.loads(pickle.dumps(wrapped))
+    finally:
+        del m.geometry.__dict__["filled_later"]
+    assert isinstance(back, RunTask) and "filled_later" not in back.machine.geometry.__dict__
+    assert np.array_equal(back.run.breaks, run.breaks) and back.file == "stairs.ngc"
+    assert plan_run(back.run, back.machine, back.origin, back.options).duration == \
+        plan_run(run, m, task.origin, task.options).duration

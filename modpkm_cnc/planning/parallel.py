@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
+import pickle
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -117,7 +118,8 @@ def plan_in_order(
             pool = executor()  # type: ignore[operator]
         for i, (item, task, future) in enumerate(pending):
             if task is not None and future is None:
-                pending[i] = (item, task, pool.submit(plan_task, task))
+                arg = _Pickled(task) if isinstance(pool, ProcessPoolExecutor) else task
+                pending[i] = (item, task, pool.submit(plan_task, arg))
 
     finished = False
     try:
@@ -147,6 +149,19 @@ def plan_in_order(
 
 
 _END = object()
+
+
+class _Pickled:
+    """A task pickled now, in this thread; it unpickles as the task itself. A ProcessPoolExecutor
+    pickles its arguments later, on a feeder thread, while this thread samples the runs before: filling
+    a lazily cached attribute of an object the task shares (the machine's geometry) then broke the
+    pickling ("dictionary changed size during iteration")."""
+
+    def __init__(self, task: RunTask) -> None:
+        self.data = pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL)
+
+    def __reduce__(self):
+        return pickle.loads, (self.data,)
 
 
 def _shutdown(pool: Executor, finished: bool) -> None:
