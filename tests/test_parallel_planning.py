@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import threading
-from concurrent.futures import Executor, Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -169,3 +169,31 @@ def test_tasks_for_planner_processes_are_pickled_when_submitted():
     assert np.array_equal(back.run.breaks, run.breaks) and back.file == "stairs.ngc"
     assert plan_run(back.run, back.machine, back.origin, back.options).duration == \
         plan_run(run, m, task.origin, task.options).duration
+
+
+class _Recording(ProcessPoolExecutor):
+    """Local planner processes that keep what each submit was given."""
+
+    def __init__(self) -> None:
+        super().__init__(2, mp_context=multiprocessing.get_context("fork"))
+        self.given: list = []
+
+    def submit(self, fn, *args, **kwargs):
+        self.given.extend(args)
+        return super().submit(fn, *args, **kwargs)
+
+
+def test_plan_in_order_gives_planner_processes_the_pickled_task():
+    from modpkm_cnc.planning.parallel import _Pickled
+
+    m = load_machine("biglide3")
+    origin = default_origin(m)
+    items = list(_items(STAIRS, m))
+    runs = [item for item in items if not isinstance(item, Stop)]
+    with _Recording() as pool:
+        planned = list(plan_in_order(items, lambda run: RunTask(run, m, origin, PlanOptions(), "s"),
+                                     is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=4))
+    assert pool.given and all(isinstance(arg, _Pickled) for arg in pool.given)
+    inline = [plan_run(run, m, origin, PlanOptions()) for run in runs]
+    got = [plan for _, plan in planned if plan is not None]
+    assert [p.duration for p in got] == [p.duration for p in inline]

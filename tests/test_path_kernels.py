@@ -70,16 +70,22 @@ def test_compiled_jet_is_the_piece_formulas(program, machine, text):
 
 @pytest.mark.parametrize(("program", "machine"), [(str(SAMPLES / "contour3.ngc"), "orthoglide"),
                                                   (str(SAMPLES / "simultaneous5.ngc"), "biglide5")])
-def test_compiled_feed_caps_are_those_from_the_tangent(program, machine):
-    # The compiled pass evaluates |d tip/ds| on blends only and takes the programmed cap elsewhere.
+def test_compiled_feed_caps_are_the_tip_feed_over_the_tip_speed(program, machine):
+    # The compiled pass evaluates |d tip/ds| on blends only: same bits there as the tangent's norm;
+    # elsewhere the feed itself, |d tip/ds| being 1 to rounding on lines, arcs and helices.
     rng = np.random.default_rng(3)
     feed_blends = 0
     for run in runs(program, machine):
         s = np.concatenate([rng.uniform(0.0, run.length, 3000), run.breaks])
-        fast, slow = run.speed_limit(s), run.speed_limit(s, run.evaluate(s, 1))
         i = run.piece_index(s)
-        feed_blends += int(np.sum((run.codes[i] == BLEND) & run.per_tip[i]))
-        assert np.array_equal(fast, slow)  # same derivative formula, same sum of squares
+        tip = np.linalg.norm(run.evaluate(s, 1)[:, list(run.tip_cols)], axis=1)
+        expected = np.where(run.per_tip[i], run.cap[i] / np.maximum(tip, 1e-12), run.cap[i])
+        fast = run.speed_limit(s)
+        blend = (run.codes[i] == BLEND) & run.per_tip[i]
+        feed_blends += int(blend.sum())
+        assert np.array_equal(fast[blend], expected[blend])
+        np.testing.assert_allclose(fast, expected, rtol=1e-12)
+        assert np.array_equal(run.speed_limit(s, run.evaluate(s, 1)), expected)  # the post-check's
     assert feed_blends > 100
 
 

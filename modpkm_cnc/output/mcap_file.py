@@ -108,8 +108,9 @@ def add_messages(writer, channel_ids: int | Sequence[int], log_times: Sequence[i
 
 class McapWriter:
     """Writes an MCAP file to the binary stream ``output`` as ``mcap.writer.Writer(output,
-    chunk_size=chunk_size)`` does (its other options at their defaults), with the same methods and a
-    bulk :meth:`add_messages`. Offsets in the file are ``output.tell()`` based, as mcap's. ``level``
+    chunk_size=chunk_size)`` does (its other options at their defaults), with the methods of it this
+    project uses (not ``flush``, and no path or raw stream as ``output``) and a bulk
+    :meth:`add_messages`. Offsets in the file are ``output.tell()`` based, as mcap's. ``level``
     is the chunks' zstd level: 3 is mcap's (the same bytes); another level changes only the compressed
     chunk data and the sizes and offsets that follow from it."""
 

@@ -74,9 +74,9 @@ def _literal(value: str) -> str:
 
 
 # Measured values (positions, velocities, accelerations, quaternions, path points) are written with
-# 9 significant digits: a nanometre on a metre, far below what a plot or a 3D panel shows, and about a
-# third of the time and two thirds of the text of the shortest round-trip repr (which was an eighth of
-# a whole post on long-line programs).
+# 9 significant digits: relative 5e-9 (10 nm on a metre), far below what a plot or a 3D panel shows,
+# and about a third of the time and two thirds of the text of the shortest round-trip repr (which was
+# an eighth of a whole post on long-line programs).
 NUMBER = "%.9g"
 
 
@@ -307,6 +307,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
     seeded forward kinematics, the G-code line of every sample from the rebuilt path, the commanded
     path as drawn. Every record of ``src`` is kept as it was."""
     from modpkm_cnc.output.export import atomic_write
+    from modpkm_cnc.output.mcap_writer import ZSTD_LEVEL
     from modpkm_cnc.output.verify import replay
 
     rp = replay(src)
@@ -321,7 +322,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
         with open(src, "rb") as f_in, atomic_write(dst, "wb") as f_out:
             reader = make_reader(f_in)
             header = reader.get_header()
-            writer = McapWriter(f_out)
+            writer = McapWriter(f_out, level=ZSTD_LEVEL)  # as post writes its files
             writer.start(profile=header.profile, library=header.library)
             _copy_messages(reader, writer)
             write_viewing(writer, rec.machine, rec.t, rec.q, rec.qd, rec.qdd, poses=rp.poses, lines=lines,

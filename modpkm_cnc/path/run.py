@@ -113,14 +113,17 @@ class Run:
         ``inf`` on rapids. Pieces with ``per_tip`` carry a tip feed (mm/s) divided by |d tip/ds|; the
         others (inverse-time moves, rotary-only moves) a cap directly on ds/dt. ``tangent``: the pose
         derivative ``evaluate(s, 1)`` when the caller has it already (n, naxes); without it the cap
-        comes from a compiled pass that evaluates only the tip speed of blends.
+        comes from a compiled pass that takes |d tip/ds| = 1 on lines, arcs and helices (they are
+        parametrised by tip arc length) and evaluates it on blends only: the planner asks for caps at
+        several points of every stage. The sampled post-check passes its tangents, so it divides by
+        the measured |d tip/ds| everywhere.
         """
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         if tangent is None:
             return speed_caps(s, self.kernel_arrays, *self._cap_arrays)
         i = self.piece_index(s)
         cap = self.cap[i].astype(float)
-        pt = self._cap_arrays[1][i]
+        pt = self.per_tip[i]
         if pt.any():
             tip = np.asarray(tangent)[pt][:, list(self.tip_cols)]
             cap[pt] = cap[pt] / np.maximum(np.linalg.norm(tip, axis=1), 1e-12)
@@ -128,10 +131,7 @@ class Run:
 
     @functools.cached_property
     def _cap_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(cap (k,), varying (k,) bool, tip columns) for the compiled caps. The cap varies along
-        tip-feed blends only: lines, arcs and helices are parametrised by tip arc length, so
-        |d tip/ds| = 1 there (to rounding) and the cap is the feed; the planner asks for caps at several
-        points of every stage, and most stages are on lines."""
+        """(cap (k,), blends with a tip feed (k,) bool, tip columns) for the compiled caps."""
         varying = self.per_tip & (self.codes == BLEND)
         return (np.require(self.cap, np.float64, ("C", "W")), np.require(varying, np.bool_, ("C", "W")),
                 np.require(self.tip_cols, np.int64, ("C", "W")))

@@ -66,14 +66,13 @@ class Extremes:
     def merged(self, cond, s: np.ndarray) -> Extremes:
         """These and those of ``cond`` (a :class:`~modpkm_cnc.kinematics.analysis.Conditioning` of the
         poses at ``s``), whichever is worse."""
-        psi = np.where(np.isfinite(cond.psi), cond.psi, np.nan)
-
         def worse(old, values, pick, better):
             i = int(pick(values))
             return (float(values[i]), float(s[i])) if better(values[i], old[0]) else old
 
-        return Extremes(worse(self.psi_max, np.nanmax(psi, axis=1), np.nanargmax, np.greater),
-                        worse(self.psi_min, np.nanmin(psi, axis=1), np.nanargmin, np.less),
+        # psi rows are sorted, largest first; the check passed, so every value is finite
+        return Extremes(worse(self.psi_max, cond.psi[:, 0], np.argmax, np.greater),
+                        worse(self.psi_min, cond.psi[:, -1], np.argmin, np.less),
                         worse(self.kappa_max, cond.kappa, np.argmax, np.greater))
 
 
@@ -162,12 +161,6 @@ def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
     return sp, x
 
 
-def _ratios_at(x, u, dq, ddq, vmax, amax, points: int) -> np.ndarray:
-    """Worst ratio per stage from ṡ² ``x``, s̈ ``u`` (n·points,) and dq/ds, d²q/ds² (n·points, nj) at
-    ``points`` interior points of each of n stages."""
-    return worst_ratios(x, u, dq, ddq, vmax, amax, points)
-
-
 def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
     """Worst ratio per stage at its two gridpoints (start: right values, end: left limits)."""
     dq, ddq, dq_left, ddq_left = ends
@@ -206,18 +199,18 @@ def stage_ratios(
     sp_pre, x_pre = _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)
     dq, ddq = derivs(np.concatenate([sp, sp_pre]))
     m = sp.size
-    j = _ratios_at(x, np.repeat(u, points), dq[:m], ddq[:m], vmax, amax, points)
+    j = worst_ratios(x, np.repeat(u, points), dq[:m], ddq[:m], vmax, amax, points)
     close = np.flatnonzero(np.maximum(j, at_ends) > near)  # pre and those the sparse points found
     if close.size:
         dense = np.empty(close.size)
         was_pre = np.isin(close, pre)
-        dense[was_pre] = _ratios_at(x_pre, np.repeat(u[pre], near_points), dq[m:], ddq[m:], vmax, amax,
+        dense[was_pre] = worst_ratios(x_pre, np.repeat(u[pre], near_points), dq[m:], ddq[m:], vmax, amax,
                                     near_points)
         more = close[~was_pre]
         if more.size:
             sp_more, x_more = _interior_of(s0[more], ds[more], sd0[more], u[more], near_points, True)
             dq_more, ddq_more = derivs(sp_more)
-            dense[~was_pre] = _ratios_at(x_more, np.repeat(u[more], near_points), dq_more, ddq_more, vmax,
+            dense[~was_pre] = worst_ratios(x_more, np.repeat(u[more], near_points), dq_more, ddq_more, vmax,
                                          amax, near_points)
         j[close] = np.maximum(j[close], dense)
     feed_points = inside_caps.shape[1]

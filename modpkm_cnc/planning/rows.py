@@ -12,10 +12,12 @@ import numpy as np
 
 
 def row_max(a: np.ndarray) -> np.ndarray:
-    """``np.max(a, axis=1)`` of a 2-D ``a`` (n, k), k >= 1."""
-    return functools.reduce(np.maximum, np.asarray(a).T)
+    """``np.max(a, axis=1)`` of a 2-D ``a`` (n, k), k >= 1 (a new array, as numpy's)."""
+    columns = np.asarray(a).T
+    return functools.reduce(np.maximum, columns[1:], columns[0].copy())
 
 
 def row_min(a: np.ndarray) -> np.ndarray:
-    """``np.min(a, axis=1)`` of a 2-D ``a`` (n, k), k >= 1."""
-    return functools.reduce(np.minimum, np.asarray(a).T)
+    """``np.min(a, axis=1)`` of a 2-D ``a`` (n, k), k >= 1 (a new array, as numpy's)."""
+    columns = np.asarray(a).T
+    return functools.reduce(np.minimum, columns[1:], columns[0].copy())
