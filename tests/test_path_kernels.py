@@ -11,7 +11,7 @@ from modpkm_cnc.interpreter import interpret
 from modpkm_cnc.kinematics import load_machine
 from modpkm_cnc.path import PathOptions, Run, build_path
 from modpkm_cnc.path.pieces import circlin_eval, quintic_eval
-from modpkm_cnc.path.run import ARC, BLEND, HELIX
+from modpkm_cnc.path.run import ARC, BLEND, HELIX, LINE
 
 SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
 ARCS = """G21 G90 G17 G64 P0.02 F1500
@@ -68,25 +68,31 @@ def test_compiled_jet_is_the_piece_formulas(program, machine, text):
             assert np.array_equal(run.evaluate(s, order), jet[order])
 
 
-@pytest.mark.parametrize(("program", "machine"), [(str(SAMPLES / "contour3.ngc"), "orthoglide"),
-                                                  (str(SAMPLES / "simultaneous5.ngc"), "biglide5")])
-def test_compiled_feed_caps_are_the_tip_feed_over_the_tip_speed(program, machine):
-    # The compiled pass evaluates |d tip/ds| on blends only: same bits there as the tangent's norm;
-    # elsewhere the feed itself, |d tip/ds| being 1 to rounding on lines, arcs and helices.
+# An arc whose end radius differs from its start radius by 0.01 mm (accepted, as LinuxCNC does): the
+# path gives it a linear drift, so its tip speed per mm of path is not 1 (0.9998-1.0002).
+DRIFTING_ARC = "G21 G90 G17 G64 P0.02 F1500\nG0 X0 Y0 Z0\nG1 X10 Y0\nG2 X20 Y10 I0 J10.01\nG1 X20 Y30\nM2\n"
+
+
+@pytest.mark.parametrize(("program", "machine", "text"), [
+    (str(SAMPLES / "contour3.ngc"), "orthoglide", None),
+    (str(SAMPLES / "simultaneous5.ngc"), "biglide5", None), ("drift.ngc", "biglide3", DRIFTING_ARC)])
+def test_compiled_feed_caps_are_the_tip_feed_over_the_tip_speed(program, machine, text):
+    # The compiled pass evaluates |d tip/ds| except on lines: the same bits as the tangent's norm on
+    # blends (libm's sin/cos may differ from numpy's in the last place on arcs), the feed on lines.
     rng = np.random.default_rng(3)
-    feed_blends = 0
-    for run in runs(program, machine):
+    evaluated = 0  # samples on tip-feed pieces other than lines
+    for run in runs(program, machine, text):
         s = np.concatenate([rng.uniform(0.0, run.length, 3000), run.breaks])
         i = run.piece_index(s)
         tip = np.linalg.norm(run.evaluate(s, 1)[:, list(run.tip_cols)], axis=1)
         expected = np.where(run.per_tip[i], run.cap[i] / np.maximum(tip, 1e-12), run.cap[i])
         fast = run.speed_limit(s)
         blend = (run.codes[i] == BLEND) & run.per_tip[i]
-        feed_blends += int(blend.sum())
+        evaluated += int(np.sum((run.codes[i] != LINE) & run.per_tip[i]))
         assert np.array_equal(fast[blend], expected[blend])
         np.testing.assert_allclose(fast, expected, rtol=1e-12)
         assert np.array_equal(run.speed_limit(s, run.evaluate(s, 1)), expected)  # the post-check's
-    assert feed_blends > 100
+    assert evaluated > 100
 
 
 def test_evaluate_rejects_a_third_derivative():

@@ -11,7 +11,7 @@ import pytest
 from modpkm_cnc.interpreter import interpret
 from modpkm_cnc.kinematics import load_machine
 from modpkm_cnc.path import PathOptions, Run, build_path
-from modpkm_cnc.path.run import BLEND
+from modpkm_cnc.path.run import ARC, BLEND, LINE
 from modpkm_cnc.planning.checks import dense_parameters
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.post import machine_origin
@@ -22,9 +22,11 @@ SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
 
 
 def _runs(program: str, machine):
+    """The runs of a sample program, or of program text (a string with newlines)."""
     opts = PathOptions(path_tolerance=machine.path_tolerance,
                        orientation_tolerance=machine.orientation_tolerance, machine=machine.name)
-    items = build_path(interpret(str(SAMPLES / program)), axes=machine.axes, options=opts)
+    moves = interpret("inline.ngc", text=program) if "\n" in program else interpret(str(SAMPLES / program))
+    items = build_path(moves, axes=machine.axes, options=opts)
     return [r for r in items if isinstance(r, Run) and r.length > 0]
 
 
@@ -48,11 +50,17 @@ def test_extremes_are_those_of_the_checked_poses(program, machine):
         assert 1.0 <= worst.kappa_max[0] <= worst.psi_max[0] / worst.psi_min[0] * (1 + 1e-12)
 
 
+DRIFTING_ARC = "G21 G90 G17 G64 P0.02 F1500\nG0 X0 Y0 Z0\nG1 X10 Y0\nG2 X20 Y10 I0 J10.01\nG1 X20 Y30\nM2\n"
+
+
 @pytest.mark.parametrize(("program", "machine"), [("simultaneous5.ngc", "biglide5"),
                                                   ("contour3.ngc", "orthoglide"),
-                                                  ("pocket3.ngc", "orthoglide")])
+                                                  ("pocket3.ngc", "orthoglide"),
+                                                  (DRIFTING_ARC, "biglide3")])
 def test_feed_cap_is_the_tip_feed_over_the_tip_speed_per_mm_of_path(program, machine):
-    # Only blends are evaluated for their tip speed; on lines, arcs and helices s is tip arc length.
+    # The tip speed per mm of path is taken as 1 on lines only: an arc whose end radius differs from
+    # its start radius (0.01 mm here) drifts, and its cap must follow (0.02 % here, 0.27 % in a corpus
+    # program).
     m = load_machine(machine)
     kinds = set()
     for run in _runs(program, m):
@@ -62,4 +70,4 @@ def test_feed_cap_is_the_tip_feed_over_the_tip_speed_per_mm_of_path(program, mac
         expected = np.where(run.per_tip[piece], run.cap[piece] / np.maximum(tip, 1e-12), run.cap[piece])
         np.testing.assert_allclose(run.speed_limit(s), expected, rtol=1e-12)
         kinds |= set(run.codes[piece[run.per_tip[piece]]].tolist())
-    assert BLEND in kinds and len(kinds) > 1  # both kinds of piece were looked at
+    assert (kinds & {BLEND, ARC}) and LINE in kinds  # pieces evaluated and lines taken as unit speed

@@ -59,27 +59,39 @@ def _run_jet(s, breaks, codes, sub, P0, D, R, th0, om, a1, a2, coef, T):  # prag
     return x0, d1, d2
 
 
-def _speed_caps(s, breaks, codes, sub, coef, T, cap, varying, tip):  # pragma: no cover (compiled)
-    """Run.speed_limit without a tangent at hand: the piece's cap, divided on ``varying`` pieces
-    (blends, always quintics) by |d tip/ds| from the same derivative formula as :func:`_run_jet`."""
-    n, k = s.size, codes.size
+def _speed_caps(s, breaks, codes, sub, P0, D, R, th0, om, a1, a2, coef, T, cap, varying,
+                tip):  # pragma: no cover (compiled)
+    """Run.speed_limit without a tangent at hand: the piece's cap, divided on ``varying`` pieces by
+    |d tip/ds| from the same derivative formulas as :func:`_run_jet`."""
+    n, k, na = s.size, codes.size, P0.shape[1]
     length = breaks[k]
     out = np.empty(n)
+    d1 = np.empty(na)
     for p in range(n):
         sp = min(max(s[p], 0.0), length)
         i = min(max(np.searchsorted(breaks, sp, side="right") - 1, 0), k - 1)
         c = cap[i]
         if varying[i]:
+            u = sp - breaks[i]
             j = sub[i]
-            Tj = T[j]
-            t = (sp - breaks[i]) / Tj
+            if codes[i] == BLEND:
+                Tj = T[j]
+                t = u / Tj
+                for a in range(na):
+                    v = coef[j, 5, a] * 5.0
+                    for m in range(3, -1, -1):
+                        v = v * t + coef[j, m + 1, a] * (m + 1.0)
+                    d1[a] = v / Tj
+            else:
+                phi = th0[j] + om[j] * u
+                for a in range(na):
+                    d1[a] = D[j, a]
+                r, w = R[j], om[j]
+                d1[a1[j]] += -r * w * math.sin(phi)
+                d1[a2[j]] += r * w * math.cos(phi)
             norm2 = 0.0
             for a in tip:
-                v = coef[j, 5, a] * 5.0
-                for m in range(3, -1, -1):
-                    v = v * t + coef[j, m + 1, a] * (m + 1.0)
-                d1 = v / Tj
-                norm2 += d1 * d1
+                norm2 += d1[a] * d1[a]
             c = c / max(math.sqrt(norm2), 1e-12)
         out[p] = c
     return out
@@ -90,9 +102,7 @@ def speed_caps(s: np.ndarray, arrays: tuple, cap: np.ndarray, varying: np.ndarra
     """Feed cap on ds/dt (n,) at ``s`` (n,): ``cap`` per piece, over |d tip/ds| on the ``varying``
     pieces (bool per piece); ``tip`` the pose columns of the tip (int64); ``arrays`` as for
     :func:`run_jet`."""
-    breaks, codes, sub, *_, coef, T = arrays
-    return compiled(_speed_caps)(np.require(s, np.float64, ("C", "W")), breaks, codes, sub, coef, T,
-                                 cap, varying, tip)
+    return compiled(_speed_caps)(np.require(s, np.float64, ("C", "W")), *arrays, cap, varying, tip)
 
 
 def run_jet(s: np.ndarray, arrays: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

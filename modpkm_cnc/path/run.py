@@ -113,10 +113,10 @@ class Run:
         ``inf`` on rapids. Pieces with ``per_tip`` carry a tip feed (mm/s) divided by |d tip/ds|; the
         others (inverse-time moves, rotary-only moves) a cap directly on ds/dt. ``tangent``: the pose
         derivative ``evaluate(s, 1)`` when the caller has it already (n, naxes); without it the cap
-        comes from a compiled pass that takes |d tip/ds| = 1 on lines, arcs and helices (they are
-        parametrised by tip arc length) and evaluates it on blends only: the planner asks for caps at
-        several points of every stage. The sampled post-check passes its tangents, so it divides by
-        the measured |d tip/ds| everywhere.
+        comes from a compiled pass that takes |d tip/ds| = 1 on lines (s is their tip arc length) and
+        evaluates it elsewhere: the planner asks for caps at several points of every stage, and most
+        stages are on lines. (Arcs and helices are not quite unit speed: CAM arcs whose end radius
+        differs from the start radius get a linear drift, 0.997-1.002 on fusion_3018.)
         """
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         if tangent is None:
@@ -131,7 +131,7 @@ class Run:
 
     @functools.cached_property
     def _cap_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(cap (k,), blends with a tip feed (k,) bool, tip columns) for the compiled caps."""
-        varying = self.per_tip & (self.codes == BLEND)
+        """(cap (k,), tip-feed pieces other than lines (k,) bool, tip columns) for the compiled caps."""
+        varying = self.per_tip & (self.codes != LINE)
         return (np.require(self.cap, np.float64, ("C", "W")), np.require(varying, np.bool_, ("C", "W")),
                 np.require(self.tip_cols, np.int64, ("C", "W")))
