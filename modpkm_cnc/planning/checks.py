@@ -143,7 +143,9 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
-def _fractions(points: int, clustered: bool) -> np.ndarray:
+def stage_fractions(points: int, clustered: bool = False) -> np.ndarray:
+    """Where the check points of a stage sit, as fractions of it (points,): evenly spaced, or
+    clustered towards both ends."""
     k = np.arange(1, points + 1)
     return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
 
@@ -155,7 +157,7 @@ def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
     ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
     that ends on an active limit peaks.
     """
-    f = _fractions(points, clustered)
+    f = stage_fractions(points, clustered)
     sp = (s0[:, None] + ds[:, None] * f).ravel()
     x = np.maximum((sd0[:, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
     return sp, x

@@ -29,6 +29,7 @@ from modpkm_cnc.planning.checks import (
     check_poses,
     fail,
     piece_breaks,
+    stage_fractions,
     stage_ratios,
     subdivide,
 )
@@ -275,7 +276,7 @@ class _Planner:
     def inside_caps(self, w: _Window) -> np.ndarray:
         """Feed cap (N, FEED_POINTS) at the interior points of every stage of ``w`` where both
         :meth:`stage_feed` and the dense check (:func:`stage_ratios`) look at it."""
-        f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
+        f = stage_fractions(FEED_POINTS)
         inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
         return self.feed_cap(inside).reshape(-1, FEED_POINTS)
 
@@ -286,7 +287,7 @@ class _Planner:
         cap² below its chord, at the points of the dense check. On blends |d tip/ds| is not quite 1 and
         the cap varies a little; a refinement and re-solve would cost more than that little time. Sags
         over ``FEED_SAG`` of cap² are left to the refinement, which loses less time there."""
-        f = np.arange(1, FEED_POINTS + 1) / (FEED_POINTS + 1)
+        f = stage_fractions(FEED_POINTS)
         c2 = inside**2
         x = w.feed**2
         with np.errstate(invalid="ignore"):
