@@ -13,6 +13,7 @@ import base64
 import io
 import itertools
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -22,13 +23,14 @@ from jsonref import Measured, dumps
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from modpkm_cnc.output import JointStreamWriter, mcap_writer, read_joint_stream
+from modpkm_cnc.output import JointStreamWriter, read_joint_stream
 from modpkm_cnc.output.mcap_file import McapWriter
 from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
 from modpkm_cnc.output.viewing import (
     JOINT_STATES_TOPIC,
     LOG_LEVELS,
     LOG_TOPIC,
+    PATH_TOPIC,
     TF_TOPIC,
     TOOL_POSE_TOPIC,
     ViewingChannels,
@@ -37,6 +39,7 @@ from modpkm_cnc.output.viewing import (
 from modpkm_cnc.planning.post import post
 
 POST = sys.modules["modpkm_cnc.planning.post"]  # the module (the package exports the function as post)
+STREAM = sys.modules["modpkm_cnc.planning.stream"]
 SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
 
 
@@ -44,19 +47,19 @@ def _b64(a) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
 
 
-class _PlainStream(JointStreamWriter):
-    """Batches as the documented dict through ``json.dumps``."""
-
-    def write(self, t, q, qd, qdd) -> None:
-        assert isinstance(self.mcap, Writer)  # mcap's, put in by the test
-        for i in range(0, len(t), self.batch_size):
-            sl = slice(i, i + self.batch_size)
-            ns = round(float(t[i]) * 1e9)
-            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": self.samples,
-                   "count": len(t[sl]), "joint_names": self.joint_names,
-                   "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl])}
-            self.mcap.add_message(self._channel, ns, json.dumps(msg).encode(), ns, self.samples)
-            self.samples += len(t[sl])
+def _plain_batches(first_index, t, q, qd, qdd, joint_names, batch_size=1000, names_json=None):
+    """:func:`~modpkm_cnc.output.mcap_writer.joint_batches` as the documented dict through ``json.dumps``."""
+    stamps, datas, seqs = [], [], []
+    for i in range(0, len(t), batch_size):
+        sl = slice(i, i + batch_size)
+        ns = round(float(t[i]) * 1e9)
+        msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": first_index + i,
+               "count": len(t[sl]), "joint_names": list(joint_names),
+               "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl])}
+        stamps.append(ns)
+        datas.append(json.dumps(msg).encode())
+        seqs.append(first_index + i)
+    return stamps, datas, seqs
 
 
 def _stamp(t) -> tuple[int, dict]:
@@ -67,18 +70,20 @@ def _stamp(t) -> tuple[int, dict]:
 class _PlainView(ViewingChannels):
     """The per-sample channels and the log as dicts through ``json.dumps``, one message at a time."""
 
-    def _put(self, topic, ns, msg) -> None:
-        self.writer.add_message(self._channels[topic], ns, dumps(msg).encode(), ns, self._seq[topic])
-        self._seq[topic] += 1
+    def _put(self, topic, ns, msg, tick) -> None:
+        """One message; its sequence is ``tick``, the servo tick of its log time."""
+        self.writer.add_message(self._channels[topic], ns, dumps(msg).encode(), ns, tick)
 
     def write(self, t, q, qd, qdd, poses=None) -> None:
-        keep = [i for i in range(len(t)) if (self.samples + i) % self.step == 0]
+        first = self.samples  # the servo tick of t[0]
+        keep = [i for i in range(len(t)) if (first + i) % self.step == 0]
         self.samples += len(t)
         for i in keep:
             self._put(JOINT_STATES_TOPIC, _stamp(t[i])[0], {"timestamp": _stamp(t[i])[1], "joints": [
                 {"name": n, "position": Measured(float(q[i, j]) * 1e-3),
                  "velocity": Measured(float(qd[i, j]) * 1e-3),
-                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.joint_names)]})
+                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.joint_names)]},
+                      first + i)
         if not keep:
             return
         poses = self.machine.forward(q[keep], check=False) if poses is None else poses[keep]
@@ -89,21 +94,33 @@ class _PlainView(ViewingChannels):
             quaternion = tool_quaternions(pose[None], self.axes)[0].tolist()
             rot = dict(zip("xyzw", map(Measured, quaternion), strict=True))
             self._put(TOOL_POSE_TOPIC, ns, {"timestamp": stamp, "frame_id": "machine",
-                                            "pose": {"position": xyz, "orientation": rot}})
-            self._put(TF_TOPIC, ns, {"timestamp": stamp, "parent_frame_id": "machine",
-                                     "child_frame_id": "tool", "translation": xyz, "rotation": rot})
+                                            "pose": {"position": xyz, "orientation": rot}}, first + i)
+            frame = {"timestamp": stamp, "parent_frame_id": "machine", "child_frame_id": "tool",
+                     "translation": xyz, "rotation": rot}
+            self._put(TF_TOPIC, ns, frame, first + i)
 
     def gcode_lines(self, t, lines) -> None:
         for ti, line in zip(t, np.asarray(lines).tolist(), strict=True):
             if line != self._last_line:
-                text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
-                self.log(ti, text or f"line {line}", name="gcode", line=line)
+                self.log(ti, self._line_text(line), name="gcode", line=line)
             self._last_line = line
 
     def log(self, t, message, *, level="info", name="job", line=0) -> None:
         ns, stamp = _stamp(t)
         self._put(LOG_TOPIC, ns, {"timestamp": stamp, "level": LOG_LEVELS[level],
-                                  "message": message, "name": name, "file": self.program, "line": line})
+                                  "message": message, "name": name, "file": self.program, "line": line},
+                  max(0, math.ceil(float(t) * self.servo_rate - 1e-6)))
+
+    def path(self, poses, **kwargs) -> None:
+        out = io.BytesIO()  # the path message as ViewingChannels formats it (tests/test_viewing.py checks it)
+        w = McapWriter(out)
+        w.start()
+        ViewingChannels(w, self.joint_names, self.servo_rate, axes=self.axes, program=self.program).path(
+            poses, **kwargs)
+        w.finish()
+        for _, _, m in make_reader(io.BytesIO(out.getvalue())).iter_messages():
+            self.writer.add_message(self._channels[PATH_TOPIC], m.log_time, m.data, m.publish_time,
+                                    m.sequence)
 
 
 def _content(path: Path) -> tuple[list, list, list]:
@@ -119,10 +136,12 @@ def _content(path: Path) -> tuple[list, list, list]:
 
 @pytest.mark.parametrize(("program", "machine"), [("contour3", "biglide3"), ("simultaneous5", "biglide5")])
 def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, program, machine):
+    """Segments of 1777 ticks: runs and holds cut across segments, each rendered on its own."""
+    monkeypatch.setattr(STREAM, "SEGMENT_TICKS", 1777)
     fast = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "fast.mcap")
-    monkeypatch.setattr(POST, "JointStreamWriter", _PlainStream)
+    monkeypatch.setattr(STREAM, "joint_batches", _plain_batches)
+    monkeypatch.setattr(STREAM, "ViewingChannels", _PlainView)
     monkeypatch.setattr(POST, "ViewingChannels", _PlainView)
-    monkeypatch.setattr(mcap_writer, "McapWriter", lambda out, level: Writer(out))  # mcap's own zstd level
     plain = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "plain.mcap")
     assert fast.samples == plain.samples > 1000
     got, want = _content(tmp_path / "fast.mcap"), _content(tmp_path / "plain.mcap")

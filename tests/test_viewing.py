@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -213,11 +214,15 @@ class _Reference:
     def __init__(self, joint_names, servo_rate, axes, machine=None, program="", source_lines=()):
         self.names, self.axes, self.machine = list(joint_names), tuple(axes), machine
         self.step, self.program, self.source = max(1, round(servo_rate / 50.0)), program, list(source_lines)
-        self.samples, self.last_line, self.out, self.seq = 0, -1, [], {}
+        self.rate, self.samples, self.last_line, self.out = servo_rate, 0, -1, []
 
-    def add(self, topic, ns, msg):
-        self.out.append((topic, ns, self.seq.setdefault(topic, 0), dumps(msg).encode()))
-        self.seq[topic] += 1
+    def add(self, topic, ns, msg, tick):
+        """A message whose sequence is ``tick``, the servo tick of its log time."""
+        self.out.append((topic, ns, tick, dumps(msg).encode()))
+
+    def tick(self, t):
+        """The first servo tick at or after ``t`` (a sample time is its own tick), never before 0."""
+        return max(0, math.ceil(float(t) * self.rate - 1e-6))
 
     @staticmethod
     def stamp(t):
@@ -225,14 +230,16 @@ class _Reference:
         return ns, {"sec": ns // 10**9, "nsec": ns % 10**9}
 
     def write(self, t, q, qd, qdd, poses=None):
-        keep = [i for i in range(len(t)) if (self.samples + i) % self.step == 0]
+        first = self.samples  # the servo tick of t[0]
+        keep = [i for i in range(len(t)) if (first + i) % self.step == 0]
         self.samples += len(t)
         for i in keep:
             ns, stamp = self.stamp(t[i])
             self.add("/joint_states", ns, {"timestamp": stamp, "joints": [
                 {"name": n, "position": Measured(float(q[i, j]) * 1e-3),
                  "velocity": Measured(float(qd[i, j]) * 1e-3),
-                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.names)]})
+                 "acceleration": Measured(float(qdd[i, j]) * 1e-3)} for j, n in enumerate(self.names)]},
+                     first + i)
         if poses is None and self.machine is not None and keep:
             poses = np.full((len(t), len(self.axes)), np.nan)
             poses[keep] = self.machine.forward(q[keep], check=False)
@@ -243,9 +250,9 @@ class _Reference:
             rot = dict(zip("xyzw", map(Measured, tool_quaternions(poses[i : i + 1], self.axes)[0].tolist()),
                            strict=True))
             self.add("/tool_pose", ns, {"timestamp": stamp, "frame_id": "machine",
-                                        "pose": {"position": xyz, "orientation": rot}})
+                                        "pose": {"position": xyz, "orientation": rot}}, first + i)
             self.add("/tf", ns, {"timestamp": stamp, "parent_frame_id": "machine", "child_frame_id": "tool",
-                                 "translation": xyz, "rotation": rot})
+                                 "translation": xyz, "rotation": rot}, first + i)
 
     def gcode_lines(self, t, lines):
         for ti, line in zip(t, lines, strict=True):
@@ -257,7 +264,7 @@ class _Reference:
     def log(self, t, message, name="job", line=0):
         ns, stamp = self.stamp(t)
         self.add("/log", ns, {"timestamp": stamp, "level": 2, "message": message, "name": name,
-                              "file": self.program, "line": line})
+                              "file": self.program, "line": line}, self.tick(t))
 
     def path(self, poses):
         points = [{c: Measured(dict(zip(self.axes, p, strict=True)).get(c.upper(), 0.0) * 1e-3)
@@ -270,7 +277,7 @@ class _Reference:
                   "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": True,
                   "metadata": [{"key": "program", "value": self.program}], "arrows": [], "cubes": [],
                   "spheres": [], "cylinders": [], "lines": [line], "triangles": [], "texts": [], "models": []}
-        self.add("/tool_path", 0, {"deletions": [], "entities": [entity]})
+        self.add("/tool_path", 0, {"deletions": [], "entities": [entity]}, 0)
 
 
 def _written(path: Path) -> list[tuple]:

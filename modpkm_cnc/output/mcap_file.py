@@ -10,6 +10,10 @@ once per chunk (numpy). The file is the same as adding the messages one by one w
 ``Writer.add_message``: the same chunk boundaries (a chunk is closed right after the message that
 takes it over ``chunk_size``), message indexes, statistics and summary (``tests/test_mcap_file.py``).
 
+Chunks can also be built apart from the file (:class:`ChunkBuilder`, e.g. in another process) and
+appended whole, in order, with :meth:`McapWriter.add_chunks`: what a job's stream segments are
+rendered into (:mod:`modpkm_cnc.planning.stream`).
+
 The cold records (header, schemas, channels, chunks, attachments, metadata, summary) are written by
 ``mcap.records``; only the message records and message indexes are packed here. Like mcap's writer,
 it keeps every chunk index in memory, and the open chunk's records until the chunk is written.
@@ -21,6 +25,7 @@ import struct
 import zlib
 from bisect import bisect_right
 from collections.abc import Sequence
+from dataclasses import dataclass
 from itertools import accumulate, repeat
 from typing import IO
 
@@ -92,11 +97,108 @@ class _Chunk:
         return [(channel, entries[channels == channel]) for channel in ids[np.argsort(first)].tolist()]
 
 
+@dataclass(frozen=True)
+class BuiltChunk:
+    """A finished chunk: its ``record`` (opcode included), the log time range of its messages (ns),
+    its sizes, and one message index record per channel ``(channel id, record, messages)`` in order of
+    each channel's first message. Offsets in the file are given when it is written."""
+
+    record: bytes
+    start_time: int
+    end_time: int
+    compressed_size: int
+    uncompressed_size: int
+    indexes: tuple[tuple[int, bytes, int], ...]
+
+
+class ChunkBuilder:
+    """Packs records and messages into zstd chunks of ``chunk_size`` bytes as mcap's writer does (a chunk
+    is closed right after the record that takes it over ``chunk_size``); the finished chunks wait in
+    :meth:`take`. ``level``: zstd level (3 is mcap's)."""
+
+    def __init__(self, chunk_size: int = 1024 * 1024, level: int = 3) -> None:
+        self.chunk_size = chunk_size
+        self._compress = zstandard.ZstdCompressor(level=level).compress
+        self._chunk = _Chunk()
+        self._done: list[BuiltChunk] = []
+
+    def add_record(self, record: bytes) -> None:
+        """A record that lives in chunks (schema, channel)."""
+        self._chunk.add([record], len(record))
+        self._close_if_full()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """One message (times in ns), as ``Writer.add_message``."""
+        header = _MESSAGE.pack(Opcode.MESSAGE, _FIELDS + len(data), channel_id, sequence, log_time,
+                               publish_time)
+        self._chunk.add_messages([header, data], [0, len(header) + len(data)], [channel_id], [log_time])
+        self._close_if_full()
+
+    def add_messages(self, channel_ids: int | Sequence[int], log_times: Sequence[int],
+                     datas: Sequence[bytes], sequences: Sequence[int],
+                     publish_times: Sequence[int] | None = None) -> None:
+        """Messages ``datas`` in this order, as ``add_message`` of each in turn: ``channel_ids`` one id
+        for all or one per message, ``log_times`` and ``publish_times`` (the log times when None) in ns,
+        as Python ints (``ndarray.tolist()``)."""
+        n = len(datas)
+        if n == 0:
+            return
+        channels = [channel_ids] * n if isinstance(channel_ids, int) else list(channel_ids)
+        times, seqs = list(log_times), list(sequences)
+        publish = times if publish_times is None else list(publish_times)
+        if not len(channels) == len(times) == len(seqs) == len(publish) == n:
+            raise ValueError("add_messages: channel ids, times, data and sequences differ in length")
+        lengths = list(map(_FIELDS.__add__, map(len, datas)))  # of the records after opcode and length
+        records: list = [None] * (2 * n)
+        records[::2] = map(_MESSAGE.pack, repeat(Opcode.MESSAGE, n), lengths, channels, seqs, times, publish)
+        records[1::2] = datas
+        starts = list(accumulate(map((9).__add__, lengths), initial=0))  # from the first; then the end
+        first = 0
+        while first < n:
+            chunk = self._chunk
+            # mcap closes the chunk right after the first message that takes it over chunk_size
+            last = min(bisect_right(starts, self.chunk_size - chunk.size + starts[first], first + 1), n)
+            chunk.add_messages(records[2 * first:2 * last], starts[first:last + 1], channels[first:last],
+                               times[first:last])
+            self._close_if_full()
+            first = last
+
+    def _close_if_full(self) -> None:
+        if self._chunk.size > self.chunk_size:
+            self.close()
+
+    def close(self, *, force: bool = False) -> None:
+        """Finish the open chunk if it has messages (or, with ``force``, any record) and open a new one."""
+        chunk = self._chunk
+        if not chunk.times and not (force and chunk.records):
+            return
+        start_time, end_time = (min(chunk.times), max(chunk.times)) if chunk.times else (0, 0)
+        data = b"".join(chunk.records)
+        compressed = self._compress(data)
+        record = _record(Chunk(compression="zstd", data=compressed, message_start_time=start_time,
+                               message_end_time=end_time, uncompressed_crc=zlib.crc32(data),
+                               uncompressed_size=len(data)))
+        indexes = []
+        for channel, entries in chunk.by_channel() if chunk.times else ():
+            length = entries.nbytes
+            indexes.append((channel, _MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + length, channel, length)
+                            + entries.astype("<u8").tobytes(), len(entries)))
+        built = BuiltChunk(record, start_time, end_time, len(compressed), len(data), tuple(indexes))
+        self._done.append(built)
+        self._chunk = _Chunk()
+
+    def take(self) -> list[BuiltChunk]:
+        """The chunks finished since the last call, in order."""
+        done, self._done = self._done, []
+        return done
+
+
 def add_messages(writer, channel_ids: int | Sequence[int], log_times: Sequence[int], datas: Sequence[bytes],
                  sequences: Sequence[int], publish_times: Sequence[int] | None = None) -> None:
     """:meth:`McapWriter.add_messages` on ``writer``, or one ``add_message`` each on any other writer
     (mcap's ``Writer``)."""
-    if isinstance(writer, McapWriter):
+    if isinstance(writer, McapWriter | ChunkBuilder):
         writer.add_messages(channel_ids, log_times, datas, sequences, publish_times)
         return
     n = len(datas)
@@ -118,8 +220,7 @@ class McapWriter:
         self._out = output
         self.chunk_size = chunk_size
         # zstd's default level 3 is mcap's; level 1 compresses about twice as fast
-        self._compress = zstandard.ZstdCompressor(level=level).compress
-        self._chunk = _Chunk()
+        self._builder = ChunkBuilder(chunk_size, level)
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes: list[ChunkIndex] = []
@@ -141,7 +242,8 @@ class McapWriter:
         """A new schema (written into the open chunk); returns its id (1, 2, ...)."""
         schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
         self._schemas.append(schema)
-        self._add_to_chunk(_record(schema))
+        self._builder.add_record(_record(schema))
+        self._write_chunks()
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int,
@@ -150,90 +252,60 @@ class McapWriter:
         channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
                           schema_id=schema_id, metadata=dict(metadata or {}))
         self._channels.append(channel)
-        self._add_to_chunk(_record(channel))
+        self._builder.add_record(_record(channel))
+        self._write_chunks()
         return channel.id
-
-    def _add_to_chunk(self, record: bytes) -> None:
-        self._chunk.add([record], len(record))
-        self._finish_full_chunk()
-
-    def _finish_full_chunk(self) -> None:
-        if self._chunk.size > self.chunk_size:
-            self._finish_chunk()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         """One message (times in ns), as ``Writer.add_message``."""
-        header = _MESSAGE.pack(Opcode.MESSAGE, _FIELDS + len(data), channel_id, sequence, log_time,
-                               publish_time)
-        self._chunk.add_messages([header, data], [0, len(header) + len(data)], [channel_id], [log_time])
-        self._finish_full_chunk()
+        self._builder.add_message(channel_id, log_time, data, publish_time, sequence)
+        self._write_chunks()
 
     def add_messages(self, channel_ids: int | Sequence[int], log_times: Sequence[int],
                      datas: Sequence[bytes], sequences: Sequence[int],
                      publish_times: Sequence[int] | None = None) -> None:
-        """Messages ``datas`` in this order, the file as after ``Writer.add_message`` of each in turn:
-        ``channel_ids`` one id for all or one per message, ``log_times`` and ``publish_times`` (the log
-        times when None) in ns, as Python ints (``ndarray.tolist()``)."""
-        n = len(datas)
-        if n == 0:
-            return
-        channels = [channel_ids] * n if isinstance(channel_ids, int) else list(channel_ids)
-        times, seqs = list(log_times), list(sequences)
-        publish = times if publish_times is None else list(publish_times)
-        if not len(channels) == len(times) == len(seqs) == len(publish) == n:
-            raise ValueError("add_messages: channel ids, times, data and sequences differ in length")
-        lengths = list(map(_FIELDS.__add__, map(len, datas)))  # of the records after opcode and length
-        records: list = [None] * (2 * n)
-        records[::2] = map(_MESSAGE.pack, repeat(Opcode.MESSAGE, n), lengths, channels, seqs, times, publish)
-        records[1::2] = datas
-        starts = list(accumulate(map((9).__add__, lengths), initial=0))  # from the first; then the end
-        first = 0
-        while first < n:
-            chunk = self._chunk
-            # mcap closes the chunk right after the first message that takes it over chunk_size
-            last = min(bisect_right(starts, self.chunk_size - chunk.size + starts[first], first + 1), n)
-            chunk.add_messages(records[2 * first:2 * last], starts[first:last + 1], channels[first:last],
-                               times[first:last])
-            self._finish_full_chunk()
-            first = last
+        """Messages ``datas`` in this order, the file as after ``Writer.add_message`` of each in turn
+        (see :meth:`ChunkBuilder.add_messages`)."""
+        self._builder.add_messages(channel_ids, log_times, datas, sequences, publish_times)
+        self._write_chunks()
 
-    def _finish_chunk(self) -> None:
-        """Write the open chunk (if it has messages) and its message indexes; open a new one."""
-        chunk = self._chunk
-        if not chunk.times:
-            return
-        start_time, end_time = min(chunk.times), max(chunk.times)
-        self._count(start_time, end_time)
-        data = b"".join(chunk.records)
-        compressed = self._compress(data)
-        record = Chunk(compression="zstd", data=compressed, message_start_time=start_time,
-                       message_end_time=end_time, uncompressed_crc=zlib.crc32(data),
-                       uncompressed_size=len(data))
+    def add_chunks(self, chunks: Sequence[BuiltChunk]) -> None:
+        """Chunks built elsewhere (on the channels registered here), after the open chunk, which is
+        closed first whatever it holds (its schemas and channels must come before their messages)."""
+        self._builder.close(force=True)
+        self._write_chunks()
+        for chunk in chunks:
+            self._write_chunk(chunk)
+
+    def _write_chunks(self) -> None:
+        for chunk in self._builder.take():
+            self._write_chunk(chunk)
+
+    def _write_chunk(self, chunk: BuiltChunk) -> None:
+        """The chunk record and its message indexes, at the end of the file; its index and statistics."""
+        self._chunks += 1
+        if chunk.indexes:
+            self._count(chunk.start_time, chunk.end_time)
         start = self._out.tell()
-        written = self._write(_record(record))
-        index = ChunkIndex(message_start_time=start_time, message_end_time=end_time,
-                           chunk_start_offset=start, chunk_length=written, message_index_offsets={},
-                           message_index_length=0, compression="zstd", compressed_size=len(compressed),
-                           uncompressed_size=len(data))
+        written = self._write(chunk.record)
         offset = self._out.tell()
-        indexes: list[bytes] = []
-        for channel, entries in chunk.by_channel():
-            index.message_index_offsets[channel] = offset
-            length = entries.nbytes
-            indexes += (_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + length, channel, length),
-                        entries.astype("<u8").tobytes())
-            offset += _MESSAGE_INDEX.size + length
-            self._message_counts[channel] = self._message_counts.get(channel, 0) + len(entries)
-        index.message_index_length = self._write(b"".join(indexes))
-        self._chunk_indexes.append(index)
-        self._chunk = _Chunk()
+        offsets = {}
+        for channel, record, messages in chunk.indexes:
+            offsets[channel] = offset
+            offset += len(record)
+            self._message_counts[channel] = self._message_counts.get(channel, 0) + messages
+        length = self._write(b"".join(record for _, record, _ in chunk.indexes))
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=chunk.start_time, message_end_time=chunk.end_time, chunk_start_offset=start,
+            chunk_length=written, message_index_offsets=offsets, message_index_length=length,
+            compression="zstd", compressed_size=chunk.compressed_size,
+            uncompressed_size=chunk.uncompressed_size))
 
     def _count(self, start_time: int, end_time: int) -> None:
-        """The file's statistics with a chunk of messages from ``start_time`` to ``end_time`` (ns)."""
-        self._start_time = start_time if self._chunks == 0 else min(self._start_time, start_time)
+        """The file's time range with a chunk of messages from ``start_time`` to ``end_time`` (ns)."""
+        self._start_time = start_time if not self._message_counts else min(self._start_time, start_time)
         self._end_time = max(self._end_time, end_time)
-        self._chunks += 1
 
     def _write(self, data: bytes) -> int:
         self._out.write(data)
@@ -258,7 +330,8 @@ class McapWriter:
 
     def finish(self) -> None:
         """The last chunk, the summary and the footer (the stream is left open)."""
-        self._finish_chunk()
+        self._builder.close()
+        self._write_chunks()
         self._out.write(_record(DataEnd(0)))
         summary_start = self._out.tell()
         statistics = Statistics(

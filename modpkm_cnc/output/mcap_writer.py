@@ -30,7 +30,7 @@ from types import TracebackType
 import numpy as np
 
 from modpkm_cnc.errors import ModpkmError
-from modpkm_cnc.output.mcap_file import McapWriter
+from modpkm_cnc.output.mcap_file import BuiltChunk, McapWriter
 
 JOINT_TOPIC = "/joint_stream"
 JOINT_SCHEMA_NAME = "modpkm.JointStreamBatch"
@@ -88,6 +88,31 @@ def _b64(a: np.ndarray) -> bytes:
 # reference).
 _BATCH = (b'{"timestamp": {"sec": %d, "nsec": %d}, "first_index": %d, "count": %d, "joint_names": %s, '
           b'"t": "%s", "q": "%s", "qd": "%s", "qdd": "%s"}')
+
+
+def joint_batches(
+    first_index: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+    joint_names: Sequence[str], batch_size: int = BATCH_SIZE, *, names_json: bytes | None = None,
+) -> tuple[list[int], list[bytes], list[int]]:
+    """The ``/joint_stream`` messages of consecutive samples ``first_index`` ... : ``t`` (n,) s,
+    ``q``/``qd``/``qdd`` (n, joints), as (log times ns, data, sequences) lists; a batch's sequence is its
+    first sample's index (modulo 2**32, the field's range)."""
+    nj, n = len(joint_names), len(t)
+    for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
+        if np.shape(a) != (n, nj):
+            raise ValueError(f"{name} has shape {np.shape(a)}, expected {(n, nj)}")
+    names = json.dumps(list(joint_names)).encode() if names_json is None else names_json
+    stamps, datas, firsts = [], [], []
+    for i in range(0, n, batch_size):
+        sl = slice(i, i + batch_size)
+        ns = round(float(t[i]) * 1e9)
+        count = len(t[sl])
+        index = first_index + i
+        datas.append(_BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, index, count, names,
+                               _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl])))
+        stamps.append(ns)
+        firsts.append(index & 0xFFFFFFFF)
+    return stamps, datas, firsts
 
 
 def _strings(d: Mapping[str, object]) -> dict[str, str]:
@@ -160,22 +185,20 @@ class JointStreamWriter:
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
         """Append consecutive samples: ``t`` (n,) in s, ``q``/``qd``/``qdd`` (n, joints)."""
-        nj = len(self.joint_names)
-        n = len(t)
-        for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
-            if np.shape(a) != (n, nj):
-                raise ValueError(f"{name} has shape {np.shape(a)}, expected {(n, nj)}")
-        stamps, datas, firsts = [], [], []
-        for i in range(0, n, self.batch_size):
-            sl = slice(i, i + self.batch_size)
-            ns = round(float(t[i]) * 1e9)
-            count = len(t[sl])
-            datas.append(_BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, self.samples, count, self._names,
-                                   _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl])))
-            stamps.append(ns)
-            firsts.append(self.samples)
-            self.samples += count
+        stamps, datas, firsts = joint_batches(self.samples, t, q, qd, qdd, self.joint_names, self.batch_size,
+                                              names_json=self._names)
         self._writer.add_messages(self._channel, stamps, datas, firsts)
+        self.samples += len(t)
+
+    @property
+    def channel(self) -> int:
+        """The id of the ``/joint_stream`` channel (for :func:`joint_batches` written elsewhere)."""
+        return self._channel
+
+    def add_chunks(self, chunks: Sequence[BuiltChunk]) -> None:
+        """Chunks built elsewhere on this file's channels (:meth:`McapWriter.add_chunks`); ``samples``
+        is not counted for them."""
+        self._writer.add_chunks(chunks)
 
     def finish(self, summary: Mapping[str, object] | None = None) -> Path:
         """Write ``summary`` as metadata, close the file and move it into place; returns the path."""

@@ -24,7 +24,7 @@ import functools
 import json
 import os
 import zlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
-from modpkm_cnc.output.mcap_file import McapWriter, add_messages
+from modpkm_cnc.output.mcap_file import ChunkBuilder, McapWriter, add_messages
 
 JOINT_STATES_TOPIC = "/joint_states"
 TOOL_POSE_TOPIC = "/tool_pose"
@@ -149,47 +149,67 @@ class ViewingChannels:
     every ``round(servo_rate / rate)``-th is kept (sample indices counted over all calls, so blocks of
     any size give the same view). ``axes`` are the machine's pose axes; with ``machine`` the tool poses
     of the kept samples come from its forward kinematics when :meth:`write` gets none. ``source_lines``
-    (the program's lines) give the text of the G-code line messages.
+    (the program's lines, or the texts by line number) give the text of the G-code line messages.
+    Every message's sequence is the servo tick at its log time (the first at or after it).
+
+    A part of a job written elsewhere (:mod:`modpkm_cnc.planning.stream`) continues one on the same file:
+    ``channels`` (topic: id, :attr:`channels` of the first) instead of registering new ones, ``start``
+    the tick of its first sample and ``last_line`` the G-code line of the last sample before it.
     """
 
-    def __init__(self, writer: McapWriter | Writer, joint_names: Sequence[str], servo_rate: float, *,
-                 axes: Sequence[str] = ("X", "Y", "Z"), machine=None, rate: float = VIEW_RATE,
-                 program: str = "", source_lines: Sequence[str] = ()) -> None:
+    def __init__(self, writer: McapWriter | Writer | ChunkBuilder, joint_names: Sequence[str],
+                 servo_rate: float, *, axes: Sequence[str] = ("X", "Y", "Z"), machine=None,
+                 rate: float = VIEW_RATE, program: str = "",
+                 source_lines: Sequence[str] | Mapping[int, str] = (),
+                 channels: Mapping[str, int] | None = None, start: int = 0, last_line: int = -1) -> None:
         self.writer, self.joint_names = writer, list(joint_names)
         self.axes = tuple(machine.axes) if machine is not None else tuple(axes)
         self.machine = machine
+        self.servo_rate = float(servo_rate)
         self.step = max(1, round(servo_rate / rate))
-        self.program, self.source_lines = program, list(source_lines)
-        self.samples = 0
-        self._channels: dict[str, int] = {}
-        schemas = foxglove_schemas()
-        for topic, name in _SCHEMA_NAMES.items():
-            sid = writer.register_schema(name, "jsonschema", json.dumps(schemas[name]).encode())
-            self._channels[topic] = writer.register_channel(topic, "json", sid)
-        self._seq = dict.fromkeys(self._channels, 0)
-        self._last_line = -1
+        self.program = program
+        self._texts = source_lines if isinstance(source_lines, Mapping) else None
+        self.source_lines = [] if self._texts is not None else list(source_lines)
+        self.samples = int(start)  # servo tick of the next sample given to write
+        if channels is None:
+            schemas = foxglove_schemas()
+            channels = {}
+            for topic, name in _SCHEMA_NAMES.items():
+                sid = writer.register_schema(name, "jsonschema", json.dumps(schemas[name]).encode())
+                channels[topic] = writer.register_channel(topic, "json", sid)
+        self._channels: dict[str, int] = dict(channels)
+        self._last_line = int(last_line)
         self._path: list[np.ndarray] = []
         self._joints = _STAMP + '"joints": [' + ", ".join(
             f'{{"name": {_literal(n)}, "position": {NUMBER}, "velocity": {NUMBER}, "acceleration": {NUMBER}}}'
             for n in self.joint_names) + "]}"
 
-    def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str]) -> None:
-        """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]``."""
+    @property
+    def channels(self) -> dict[str, int]:
+        """Channel id by topic (to write more of the same job elsewhere, see ``channels``)."""
+        return dict(self._channels)
+
+    def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str], ticks: np.ndarray) -> None:
+        """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]`` and servo
+        tick ``ticks[i]`` (the messages' sequence, modulo 2**32)."""
         if not texts:
             return
         data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
-        rounds = np.arange(len(ns))[:, None]
-        seqs = (rounds + [self._seq[topic] for topic in topics]).ravel().tolist()
+        seqs = np.repeat(np.asarray(ticks, dtype=np.int64) & 0xFFFFFFFF, len(topics)).tolist()
         add_messages(self.writer, [self._channels[topic] for topic in topics] * len(ns),
                      np.repeat(ns, len(topics)).tolist(), data, seqs)
-        for topic in topics:
-            self._seq[topic] += len(ns)
+
+    def _tick(self, t: np.ndarray) -> np.ndarray:
+        """The servo tick at or first after each time ``t`` (s; a sample's own tick for sample times)."""
+        ticks = np.ceil(np.asarray(t, dtype=float) * self.servo_rate - 1e-6)
+        return np.maximum(ticks, 0.0).astype(np.int64)
 
     def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
               poses: np.ndarray | None = None) -> None:
         """Consecutive samples (as given to the joint stream): ``t`` (n,) s, ``q``/``qd``/``qdd`` (n, nj)
         mm, mm/s, mm/s²; optional tool ``poses`` (n, naxes) mm/deg in M."""
         keep = np.arange(-self.samples % self.step, len(t), self.step)
+        ticks = keep + self.samples
         self.samples += len(t)
         if keep.size == 0:
             return
@@ -197,13 +217,14 @@ class ViewingChannels:
         # position, velocity, acceleration of each joint in turn (the order of the template)
         joints = np.stack([np.asarray(a)[keep] * _MM for a in (q, qd, qdd)], axis=-1).reshape(len(keep), -1)
         sec, nsec = _seconds(ns)
-        self._add([JOINT_STATES_TOPIC], ns, _format(self._joints, np.column_stack([sec, nsec, joints])))
+        texts = _format(self._joints, np.column_stack([sec, nsec, joints]))
+        self._add([JOINT_STATES_TOPIC], ns, texts, ticks)
         if poses is not None:
-            self._poses(ns, np.asarray(poses)[keep])
+            self._poses(ns, np.asarray(poses)[keep], ticks)
         elif self.machine is not None:
-            self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False))
+            self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False), ticks)
 
-    def _poses(self, ns: np.ndarray, poses: np.ndarray) -> None:
+    def _poses(self, ns: np.ndarray, poses: np.ndarray, ticks: np.ndarray) -> None:
         # the position and orientation texts are the same in both messages: formatted once
         points = _format_changes(_POINT, tip_positions(poses, self.axes))
         rotations = _format_changes(_QUATERNION, tool_quaternions(poses, self.axes))
@@ -212,7 +233,7 @@ class ViewingChannels:
             stamp = f'{{"timestamp": {{"sec": {sec}, "nsec": {nsec}}}, '
             texts += (f'{stamp}{_POSE_FRAME}{xyz}, "orientation": {rot}}}}}',
                       f'{stamp}{_TF_FRAMES}{xyz}, "rotation": {rot}}}')
-        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, texts)
+        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, texts, ticks)
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
@@ -224,12 +245,15 @@ class ViewingChannels:
         self._last_line = int(lines[-1])
         if changes.size == 0:
             return
-        ns = _stamps(np.asarray(t)[changes])
+        at = np.asarray(t)[changes]
+        ns = _stamps(at)
         texts = [self._log_text(sec, nsec, "info", self._line_text(line), "gcode", line)
                  for sec, nsec, line in zip(*_seconds(ns), lines[changes].tolist(), strict=True)]
-        self._add([LOG_TOPIC], ns, texts)
+        self._add([LOG_TOPIC], ns, texts, self._tick(at))
 
     def _line_text(self, line: int) -> str:
+        if self._texts is not None:  # the texts as given (a segment's lines, see planning.stream)
+            return self._texts.get(line) or f"line {line}"
         text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
         return text or f"line {line}"
 
@@ -241,7 +265,7 @@ class ViewingChannels:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
         stamp = _ns(t)
         self._add([LOG_TOPIC], np.array([stamp]), [self._log_text(*divmod(stamp, 1_000_000_000), level,
-                                                                  message, name, line)])
+                                                                  message, name, line)], self._tick([t]))
 
     def add_path(self, poses: np.ndarray) -> None:
         """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
@@ -275,7 +299,8 @@ class ViewingChannels:
         head, points, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
         xyz = tip_positions(poses, self.axes)
         strip = ", ".join([_POINT] * len(xyz)) % tuple(xyz.ravel().tolist())
-        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]])
+        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]],
+                  self._tick([t]))
 
 
 def write_viewing(writer: McapWriter | Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray,

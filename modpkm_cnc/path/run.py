@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -83,6 +84,23 @@ class Run:
     def line_at(self, s: np.ndarray) -> np.ndarray:
         """Source line (n,) of the piece at each s."""
         return self.lines[self.piece_index(s)]
+
+    def window(self, s_lo: float, s_hi: float) -> Run:
+        """The pieces holding [``s_lo``, ``s_hi``] as a run of their own on the same s (its ``length`` is
+        the end of its last piece): for s in that range it evaluates, caps and names lines exactly as
+        this run does, and it is what travels to another process that samples only there."""
+        lo, hi = (int(i) for i in self.piece_index(np.array([s_lo, s_hi])))
+        pieces = slice(lo, hi + 1)
+        blend = self.codes[pieces] == BLEND
+        sub = self.sub[pieces]
+        local = np.empty(sub.size, dtype=np.int64)
+        local[~blend] = np.arange(int((~blend).sum()))
+        local[blend] = np.arange(int(blend.sum()))
+        return dataclasses.replace(
+            self, breaks=self.breaks[lo:hi + 2], lines=self.lines[pieces], rapid=self.rapid[pieces],
+            codes=self.codes[pieces], sub=local, circlin=self.circlin.take(sub[~blend]),
+            blend_coef=self.blend_coef[sub[blend]], blend_T=self.blend_T[sub[blend]], cap=self.cap[pieces],
+            per_tip=self.per_tip[pieces])
 
     def evaluate(self, s: np.ndarray, order: int = 0) -> np.ndarray:
         """Pose (n, naxes) at s (n,) for order 0 (mm, deg), d/ds for 1, d²/ds² for 2.

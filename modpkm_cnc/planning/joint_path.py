@@ -41,6 +41,11 @@ class JointSpace:
 
     def derivatives_and_tangent(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
         """(q, dq/ds, d²q/ds², dx/ds): the joint derivatives and the pose tangent (n, naxes)."""
+        return self.jet(s)[1:]
+
+    def jet(self, s: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(poses, q, dq/ds, d²q/ds², dx/ds) at path parameters ``s`` (n,): the tool poses in M (n, naxes)
+        mm/deg, then as :meth:`derivatives_and_tangent`."""
         s = np.atleast_1d(np.asarray(s, dtype=float))
         jet = getattr(self.run, "evaluate_jet", None)
         if jet is not None:  # one piece look-up for the three orders
@@ -52,4 +57,4 @@ class JointSpace:
             d2 = np.asarray(self.run.evaluate(s, 2), dtype=float)
         # Strokes and reach were checked densely before planning; skip the per-call stroke check.
         q, dq, ddq = self.machine.inverse_derivatives(poses, d1, d2, check=False)
-        return np.asarray(q), np.asarray(dq), np.asarray(ddq), d1
+        return poses, np.asarray(q), np.asarray(dq), np.asarray(ddq), d1

@@ -87,7 +87,8 @@ def plan_in_order(
     planned ahead on it, and a run reached before its planner started on it is planned here (so this
     is never slower than inline by more than the hand-over); a callable is called for the executor only
     once a second run is waiting, so a single-run program never starts one. A failed run raises when it
-    is reached in order, as it would inline; the runs planned ahead of it are cancelled.
+    is reached in order, as it would inline; the runs planned ahead of it are cancelled. The executor
+    is the caller's to shut down (see :class:`LocalPool`).
     """
     if executor is None:
         for item in items:
@@ -118,10 +119,8 @@ def plan_in_order(
             pool = executor()  # type: ignore[operator]
         for i, (item, task, future) in enumerate(pending):
             if task is not None and future is None:
-                arg = _Pickled(task) if isinstance(pool, ProcessPoolExecutor) else task
-                pending[i] = (item, task, pool.submit(plan_task, arg))
+                pending[i] = (item, task, pool.submit(plan_task, _for(pool, task)))
 
-    finished = False
     try:
         read_ahead()
         submit_all()
@@ -139,16 +138,96 @@ def plan_in_order(
             read_ahead()
             submit_all()  # keep the planners busy while the caller samples this one
             yield item, plan
-        finished = True
     finally:
         for _, _, future in pending:
             if future is not None:
                 future.cancel()
-        if pool is not None and pool is not executor:
-            _shutdown(pool, finished)
 
 
 _END = object()
+
+
+class LocalPool:
+    """``processes`` local planner processes (:func:`local_executor`), started when first called for and
+    stopped by :meth:`close`: the runs of a job and the rendering of its stream share them."""
+
+    def __init__(self, processes: int) -> None:
+        self.processes = int(processes)
+        self.pool: Executor | None = None
+
+    def __call__(self) -> Executor:
+        if self.pool is None:
+            self.pool = local_executor(self.processes)
+        return self.pool
+
+    def close(self, finished: bool) -> None:
+        """Shut the processes down; after a failure or a cancel, without waiting for work in flight."""
+        if self.pool is not None:
+            _shutdown(self.pool, finished)
+            self.pool = None
+
+
+class InOrder:
+    """Calls ``fn(*args)`` submitted one after another, on an executor or here, and hands the results
+    back in submission order (the first failure raises when its turn comes).
+
+    ``executor`` None: each call runs when its result is asked for. Otherwise a callable giving the
+    executor (such as :class:`LocalPool`), called once two calls wait or its pool is up; at most
+    ``depth`` wait, and a call whose turn comes before any process started on it runs here instead of
+    waiting idle.
+    """
+
+    def __init__(self, fn: Callable, executor: Callable[[], Executor] | None, depth: int) -> None:
+        self.fn, self.executor, self.depth = fn, executor, max(1, int(depth))
+        self._pending: deque[tuple[tuple, Any]] = deque()  # (args, future or None)
+
+    def submit(self, *args: Any) -> None:
+        self._pending.append((args, None))
+        if self.executor is None:
+            return
+        if len(self._pending) >= 2 or getattr(self.executor, "pool", None) is not None:
+            pool = self.executor()
+            for i, (waiting, future) in enumerate(self._pending):
+                if future is None:
+                    self._pending[i] = (waiting, pool.submit(_call, _for(pool, (self.fn, waiting))))
+
+    def ready(self) -> Iterator[Any]:
+        """Results whose turn has come: every finished one at the head, and more (waiting for them) while
+        over ``depth`` are pending."""
+        while self._pending and (len(self._pending) > self.depth or self._head_done()):
+            yield self._take()
+
+    def drain(self) -> Iterator[Any]:
+        """Every remaining result, in order."""
+        while self._pending:
+            yield self._take()
+
+    def cancel(self) -> None:
+        """Forget what has not started."""
+        for _, future in self._pending:
+            if future is not None:
+                future.cancel()
+        self._pending.clear()
+
+    def _head_done(self) -> bool:
+        future = self._pending[0][1]
+        return self.executor is None or (future is not None and future.done())
+
+    def _take(self) -> Any:
+        args, future = self._pending.popleft()
+        if future is None or future.cancel():
+            return self.fn(*args)
+        return future.result()
+
+
+def _call(job: tuple[Callable, tuple]) -> Any:
+    fn, args = job
+    return fn(*args)
+
+
+def _for(pool: Executor, obj: Any) -> Any:
+    """``obj`` as ``pool`` should get it: pickled now for local processes (see :class:`_Pickled`)."""
+    return _Pickled(obj) if isinstance(pool, ProcessPoolExecutor) else obj
 
 
 class _Pickled:
@@ -157,7 +236,7 @@ class _Pickled:
     a lazily cached attribute of an object the task shares (the machine's geometry) then broke the
     pickling ("dictionary changed size during iteration")."""
 
-    def __init__(self, task: RunTask) -> None:
+    def __init__(self, task: Any) -> None:
         self.data = pickle.dumps(task, protocol=pickle.HIGHEST_PROTOCOL)
 
     def __reduce__(self):

@@ -26,13 +26,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from modpkm_cnc.errors import Cancelled, GCodeError, KinematicsError, PlanningError
-from modpkm_cnc.output import JointStreamWriter
+from modpkm_cnc.errors import Cancelled, GCodeError, KinematicsError, ModpkmError, PlanningError
+from modpkm_cnc.output import JointStreamWriter, mcap_writer
 from modpkm_cnc.output.viewing import ViewingChannels
-from modpkm_cnc.planning.parallel import RunTask, can_fork_planners, local_executor, plan_in_order
-from modpkm_cnc.planning.sampling import new_report, sample_run
+from modpkm_cnc.planning.parallel import InOrder, LocalPool, RunTask, can_fork_planners, plan_in_order
+from modpkm_cnc.planning.stream import Peaks, StreamSpec, Timeline, render
 from modpkm_cnc.planning.topp import SOLVERS, PlanOptions, RunPlan
-from modpkm_cnc.planning.transition import check_joint_move, joint_move, sample_joint_move
+from modpkm_cnc.planning.transition import check_joint_move, joint_move
 
 if TYPE_CHECKING:
     from modpkm_cnc.kinematics import Machine
@@ -194,56 +194,6 @@ def fit_origin(program: str | os.PathLike, machine: str | Machine, *, text: str 
     return tuple(float(box.get(a, 0.0) - c) for a, c in zip(_LINEAR, centre, strict=True))
 
 
-class _Clock:
-    """The global servo clock: emits hold samples so that the stream has every tick exactly once, and
-    keeps the peaks of what it wrote (|q̇|, |q̈| and the jerk |Δq̈|/Δt across every boundary)."""
-
-    def __init__(self, writer: JointStreamWriter, view: ViewingChannels, rate: float, joints: int) -> None:
-        self.writer, self.view, self.rate = writer, view, rate
-        self.next_k = 0        # next tick to write
-        self.q: np.ndarray | None = None  # position held between runs
-        self.max_vel, self.max_acc, self.max_jerk = np.zeros(joints), np.zeros(joints), np.zeros(joints)
-        self._acc = np.zeros(joints)  # last written acceleration
-
-    def _emit(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
-        self.writer.write(t, q, qd, qdd)
-        self.view.write(t, q, qd, qdd)
-        # per joint along the rows of transposed copies: twice as fast as down the (n, joints) columns
-        vel, acc = qd.T.copy(), qdd.T.copy()
-        self.max_vel = np.maximum(self.max_vel, np.abs(vel).max(axis=1))
-        self.max_acc = np.maximum(self.max_acc, np.abs(acc).max(axis=1))
-        jerk = np.abs(np.diff(acc, axis=1, prepend=self._acc[:, None])).max(axis=1) * self.rate
-        self.max_jerk = np.maximum(self.max_jerk, jerk)
-        self._acc = qdd[-1]
-
-    def hold_until(self, k_end: int) -> None:
-        """Write ticks next_k .. k_end - 1 at rest at ``q``."""
-        n = k_end - self.next_k
-        if n <= 0 or self.q is None:
-            return
-        t = np.arange(self.next_k, k_end) / self.rate
-        q = np.broadcast_to(self.q, (n, self.q.size))
-        zero = np.zeros_like(q)
-        for i in range(0, n, 100_000):
-            sl = slice(i, i + 100_000)
-            self._emit(t[sl], q[sl], zero[sl], zero[sl])
-        self.next_k = k_end
-
-    def write(self, k0: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
-        """Write planned samples k0 .. k0 + n - 1, dropping ticks already written."""
-        if self.q is None:
-            self.q = q[0]
-        self.hold_until(k0)
-        skip = max(self.next_k - k0, 0)
-        if skip < t.size:
-            self._emit(t[skip:], q[skip:], qd[skip:], qdd[skip:])
-            self.next_k = k0 + t.size
-
-    def rest_at(self, q: np.ndarray) -> None:
-        """The position held from now on (a run's exact end pose, reached between two ticks)."""
-        self.q = q
-
-
 def post(
     program: str | os.PathLike, machine: str | Machine, output: str | os.PathLike, *,
     text: str | None = None, options: PostOptions = PostOptions(),  # noqa: B008 (frozen, immutable)
@@ -296,64 +246,101 @@ def post(
         "options": dataclasses.asdict(options), "origin": origin.tolist(),
         "modpkm_cnc": _version(), "python": platform.python_version(),
     }
-    checked = new_report(mach)  # the core's post-check of every planned sample (raises on a violation)
     cond = _Conditioning()
     runs = stops = 0
     length = 0.0
     t_end = 0.0  # end of the last run or dwell on the global clock, s
     tooled: dict[float, Machine] = {}
     tool_moves: list[tuple[float, float, int]] = []
-    with JointStreamWriter(output, mach.joint_names, options.servo_rate, job=job) as writer:
+    rate = options.servo_rate
+    pool = _pool(planners)
+    finished = False
+    with JointStreamWriter(output, mach.joint_names, rate, job=job) as writer:
         writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
         writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
-        view = ViewingChannels(writer.mcap, mach.joint_names, options.servo_rate, machine=mach,
-                               program=Path(name).name, source_lines=text.splitlines())
+        view = ViewingChannels(writer.mcap, mach.joint_names, rate, machine=mach, program=Path(name).name)
         view.log(0.0, "job start")
-        clock = _Clock(writer, view, options.servo_rate, len(mach.joint_names))
+        spec = StreamSpec(tuple(mach.joint_names), writer.channel, view.channels, rate, tuple(mach.axes),
+                          Path(name).name, writer.mcap.chunk_size, mcap_writer.ZSTD_LEVEL)
+        # the stream renders on the same local processes as the runs (not on a caller's executor, which
+        # may be remote: its results would be the whole file)
+        renders = InOrder(render, pool if isinstance(pool, LocalPool) else None, _depth(planners))
+        timeline = Timeline(rate, text.splitlines())
+        peaks = Peaks(rate, len(mach.joint_names))
+
+        failed: list[BaseException] = []  # a failure of the stream itself (reported as it is)
+
+        def write_stream(final: bool = False) -> None:
+            try:
+                for segment in timeline.take(final=final):
+                    renders.submit(spec, segment)
+                for rendered in renders.drain() if final else renders.ready():
+                    check_cancel()
+                    writer.add_chunks(rendered.chunks)
+                    peaks.add(rendered)
+            except BaseException as exc:
+                failed.append(exc)
+                raise
+
         derate = 1.0 - options.margin
         items = build_path(moves, axes=mach.axes, options=path_options, source=name)
         planned = plan_in_order(
             items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
-            is_run=lambda item: not isinstance(item, Stop), executor=_executor(planners),
-            depth=_depth(planners))
-        with contextlib.closing(planned):
-            for item, plan in planned:
-                check_cancel()
-                if isinstance(item, Stop):
-                    stops += 1
-                    view.log(t_end, f"stop: {item.reason}", line=item.line)
-                    t_end += item.dwell_s
-                    continue
-                runs += 1
-                tool = plan.space.machine
-                cond.add(plan)
-                length += item.length
-                view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # a line to look at
-                q_start = plan.space.derivatives(plan.s[:1])[0][0]
-                if clock.q is not None and np.any(np.abs(q_start - clock.q) > 1e-9):
-                    # a new tool length: the actuators move to the run's start before it (LinuxCNC lets
-                    # the next move absorb the offset; a jump in the stream would be an infinite speed)
-                    move = joint_move(clock.q, q_start, tool.vmax * derate, tool.amax * derate)
-                    check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
-                                     line=int(item.lines[0]))
-                    clock.write(*sample_joint_move(move, options.servo_rate, t_end))
-                    tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
-                    t_end += move.duration
-                    clock.rest_at(q_start)
-                for block in sample_run(plan, options.servo_rate, t0=t_end, report=checked):
+            is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners))
+        try:
+            with contextlib.closing(planned):
+                for item, plan in planned:
                     check_cancel()
-                    clock.write(block.k0, block.t, block.q, block.dq, block.ddq)
-                    view.gcode_lines(block.t, item.line_at(block.s))
-                t_end += plan.duration
-                clock.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
-                report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
-        report("plan", 1.0)
-        if clock.q is None:  # nothing moved: the machine waits at the program zero
-            clock.rest_at(_rest_pose(mach, origin, name))
-        # The stream ends on the first tick at or after the end, at rest on the final pose.
-        clock.hold_until(int(np.ceil(t_end * options.servo_rate - 1e-9)) + 1)
-        summary = _summary(name, mach, str(output), t_end, options, clock, cond, lines, runs, stops, length,
-                           origin, time.perf_counter() - started)
+                    if isinstance(item, Stop):
+                        stops += 1
+                        timeline.log(t_end, f"stop: {item.reason}", item.line)
+                        t_end += item.dwell_s
+                        continue
+                    runs += 1
+                    tool = plan.space.machine
+                    cond.add(plan)
+                    length += item.length
+                    view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # to look at
+                    q_start = plan.space.derivatives(plan.s[:1])[0][0]
+                    if timeline.q is None:
+                        timeline.rest_at(q_start)  # a dwell before the first motion waits at its start
+                    elif np.any(np.abs(q_start - timeline.q) > 1e-9):
+                        # a new tool length: the actuators move to the run's start before it (LinuxCNC
+                        # lets the next move absorb the offset; a jump in the stream would be an infinite
+                        # speed)
+                        move = joint_move(timeline.q, q_start, tool.vmax * derate, tool.amax * derate)
+                        check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
+                                         line=int(item.lines[0]))
+                        timeline.move(move, t_end)
+                        tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
+                        t_end += move.duration
+                        timeline.rest_at(q_start)
+                    timeline.run(plan, t_end)
+                    t_end += plan.duration
+                    timeline.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
+                    write_stream()
+                    report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
+            report("plan", 1.0)
+            if timeline.q is None:  # nothing moved: the machine waits at the program zero
+                timeline.rest_at(_rest_pose(mach, origin, name))
+            # The stream ends on the first tick at or after the end, at rest on the final pose.
+            timeline.hold_until(int(np.ceil(t_end * rate - 1e-9)) + 1)
+            write_stream(final=True)
+            finished = True
+        except Cancelled:
+            renders.cancel()
+            raise
+        except ModpkmError:
+            # What was laid out before a failure of planning is checked first: a violation found there
+            # is earlier in the program, and is the error a sequential post would have reported.
+            if not failed:
+                write_stream(final=True)
+            raise
+        finally:
+            if isinstance(pool, LocalPool):
+                pool.close(finished)
+        summary = _summary(name, mach, str(output), t_end, options, peaks, timeline.next_k, cond, lines,
+                           runs, stops, length, origin, time.perf_counter() - started)
         summary = dataclasses.replace(summary, tool_moves=tuple(tool_moves))
         view.finish(t_end)
         writer.finish(summary.to_dict())
@@ -361,14 +348,15 @@ def post(
     return summary
 
 
-def _executor(planners: int | Executor) -> Executor | Callable[[], Executor] | None:
+def _pool(planners: int | Executor) -> LocalPool | Executor | None:
+    """What plans the runs: the caller's executor, local processes started when needed, or this process."""
     if isinstance(planners, Executor):
         return planners
     if int(planners) < 1:
         raise PlanningError(f"planners must be at least 1, not {planners!r}")
     if planners == 1 or not can_fork_planners():
         return None
-    return lambda: local_executor(int(planners))
+    return LocalPool(int(planners))
 
 
 def _depth(planners: int | Executor) -> int:
@@ -397,25 +385,25 @@ def _with_tool(machine: Machine, run: Run, cache: dict[float, Machine]) -> Machi
 
 
 def _summary(
-    name: str, machine: Machine, output: str, cycle: float, options: PostOptions, clock: _Clock,
+    name: str, machine: Machine, output: str, cycle: float, options: PostOptions, peaks: Peaks, samples: int,
     cond: _Conditioning, lines: int, runs: int, stops: int, length: float, origin: np.ndarray,
     compute: float,
 ) -> PostSummary:
     vmax, amax = np.asarray(machine.vmax, float), np.asarray(machine.amax, float)
     actuators = tuple(
         ActuatorPeaks(j, float(v), float(vl), float(v / vl), float(a), float(al), float(a / al), float(jk))
-        for j, v, vl, a, al, jk in zip(machine.joint_names, clock.max_vel, vmax, clock.max_acc, amax,
-                                       clock.max_jerk, strict=True)
+        for j, v, vl, a, al, jk in zip(machine.joint_names, peaks.vel, vmax, peaks.acc, amax, peaks.jerk,
+                                       strict=True)
     )
 
     def finite(e: Extreme) -> Extreme:
         return e if np.isfinite(e.value) else Extreme(None, 0)
 
     return PostSummary(
-        program=name, machine=machine.name, output=output, cycle_time_s=float(cycle), samples=clock.next_k,
+        program=name, machine=machine.name, output=output, cycle_time_s=float(cycle), samples=samples,
         servo_rate_hz=float(options.servo_rate), actuators=actuators, psi_max=finite(cond.psi_max),
         psi_min=finite(cond.psi_min), kappa_max=finite(cond.kappa_max),
-        max_jerk=float(np.max(clock.max_jerk, initial=0.0)), lines=lines, runs=runs, stops=stops,
+        max_jerk=float(np.max(peaks.jerk, initial=0.0)), lines=lines, runs=runs, stops=stops,
         path_length_mm=float(length), origin=tuple(float(v) for v in origin), compute_time_s=float(compute),
     )
 

@@ -7,6 +7,7 @@ Sample k is at the global time k / rate (s), so runs planned one after another s
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -20,7 +21,8 @@ from modpkm_cnc.planning.window import feed_caps
 @dataclass(frozen=True)
 class SampleBlock:
     """Samples ``k0 .. k0 + n - 1``: times ``t`` (n,) in s (global clock), path ``s`` (mm), ``sd`` (mm/s),
-    ``sdd`` (mm/s²), actuator ``q`` (n, nj) in mm (deg for rotary joints), ``dq`` per s, ``ddq`` per s²."""
+    ``sdd`` (mm/s²), actuator ``q`` (n, nj) in mm (deg for rotary joints), ``dq`` per s, ``ddq`` per s²,
+    and the tool ``poses`` they come from."""
 
     k0: int
     t: np.ndarray
@@ -30,6 +32,7 @@ class SampleBlock:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
+    poses: np.ndarray | None = None  # tool poses (n, naxes) in M, mm/deg
 
 
 def sample_indices(t0: float, duration: float, rate: float) -> tuple[int, int]:
@@ -53,9 +56,11 @@ def state_at(plan: RunPlan, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
 
 def sample_run(
     plan: RunPlan, rate: float = 1000.0, t0: float = 0.0, block: int = 100_000,
-    report: SampleReport | None = None,
+    report: SampleReport | None = None, ticks: tuple[int, int] | None = None,
 ) -> Iterator[SampleBlock]:
-    """Yield blocks of <= ``block`` samples of ``plan`` started at global time ``t0`` (s).
+    """Yield blocks of <= ``block`` samples of ``plan`` started at global time ``t0`` (s): every tick of
+    the run, or those in ``ticks`` = [k_a, k_b) (a part of :func:`sample_indices`; ``plan`` may then be
+    :func:`plan_window` of that part).
 
     With ``report`` every block is post-checked against the plan's limits, machine x (1 - margin),
     within 1e-6 relative (raises :class:`PlanningError` naming the line on a violation), and the
@@ -64,14 +69,14 @@ def sample_run(
     if plan.sdd.size == 0:
         return
     space = plan.space
-    k0, k1 = sample_indices(t0, plan.duration, rate)
+    k0, k1 = sample_indices(t0, plan.duration, rate) if ticks is None else ticks
     linear = [j for j, a in enumerate(space.machine.axes) if a in ("X", "Y", "Z")]
     prev_acc = None
     for k in range(k0, k1, block):
         ks = np.arange(k, min(k + block, k1))
         t = ks / rate
         s, sd, sdd = state_at(plan, t - t0)
-        q, d1, d2, tangent = space.derivatives_and_tangent(s)
+        poses, q, d1, d2, tangent = space.jet(s)
         dq = d1 * sd[:, None]
         ddq = d2 * (sd * sd)[:, None] + d1 * sdd[:, None]
         if report is not None:
@@ -81,7 +86,21 @@ def sample_run(
                         feed_cap=feed_caps(run, s, plan.feed_override, tangent), tip_speed=tip,
                         prev_acc=prev_acc, limits=(plan.vmax, plan.amax))
             prev_acc = ddq[-1]
-        yield SampleBlock(k0=int(ks[0]), t=t, s=s, sd=sd, sdd=sdd, q=q, dq=dq, ddq=ddq)
+        yield SampleBlock(k0=int(ks[0]), t=t, s=s, sd=sd, sdd=sdd, q=q, dq=dq, ddq=ddq, poses=poses)
+
+
+def plan_window(plan: RunPlan, tau_lo: float, tau_hi: float) -> RunPlan:
+    """The stages of ``plan`` holding run times [``tau_lo``, ``tau_hi``] (s since its start) on the
+    pieces of its run they cover (:meth:`~modpkm_cnc.path.Run.window`): :func:`state_at` and the samples
+    there are those of the whole plan, bit for bit, from a plan the size of the window."""
+    n = plan.sdd.size
+    lo, hi = np.clip(np.searchsorted(plan.t, np.clip([tau_lo, tau_hi], 0.0, plan.duration), side="right") - 1,
+                     0, n - 1).tolist()
+    stages, points = slice(lo, hi + 1), slice(lo, hi + 2)
+    space = plan.space
+    run = space.run.window(float(plan.s[lo]), float(plan.s[hi + 1]))
+    return dataclasses.replace(plan, space=dataclasses.replace(space, run=run), s=plan.s[points],
+                               sd=plan.sd[points], sdd=plan.sdd[stages], t=plan.t[points])
 
 
 def new_report(machine) -> SampleReport:
