@@ -79,16 +79,18 @@ Item = Any  # a Run or a Stop of :func:`modpkm_cnc.path.build_path`
 
 def plan_in_order(
     items: Iterable[Item], task_of: Callable[[Run], RunTask], *, is_run: Callable[[Item], bool],
-    executor: Executor | Callable[[], Executor] | None, depth: int = 4,
+    executor: Executor | Callable[[], Executor] | None, depth: int = 4, pieces: int = 0,
 ) -> Iterator[tuple[Item, RunPlan | None]]:
     """``(item, plan)`` for every item in order (``plan`` None for a stop).
 
-    ``executor`` None: each run is planned here when it is reached. Otherwise up to ``depth`` runs are
-    planned ahead on it, and a run reached before its planner started on it is planned here (so this
-    is never slower than inline by more than the hand-over); a callable is called for the executor only
-    once a second run is waiting, so a single-run program never starts one. A failed run raises when it
-    is reached in order, as it would inline; the runs planned ahead of it are cancelled. The executor
-    is the caller's to shut down (see :class:`LocalPool`).
+    ``executor`` None: each run is planned here when it is reached. Otherwise ``depth`` runs are planned
+    ahead on it, and more while the runs waiting hold at most ``pieces`` path pieces in all (up to
+    ``8 * depth`` runs: while one planner works on a long run the others go on with the runs after it,
+    and memory stays bounded by the pieces). A run reached before its planner started on it is planned
+    here (so this is never slower than inline by more than the hand-over); a callable is called for the
+    executor only once a second run is waiting, so a single-run program never starts one. A failed run
+    raises when it is reached in order, as it would inline; the runs planned ahead of it are cancelled.
+    The executor is the caller's to shut down (see :class:`LocalPool`).
     """
     if executor is None:
         for item in items:
@@ -96,20 +98,23 @@ def plan_in_order(
         return
     source = iter(items)
     pending: deque[tuple[Item, RunTask | None, Any]] = deque()  # (item, task, future or None)
-    waiting = 0  # runs in ``pending``
+    waiting = weight = 0  # runs in ``pending`` and their path pieces
     pool: Executor | None = executor if isinstance(executor, Executor) else None
     exhausted = False
 
     def read_ahead() -> None:
-        nonlocal waiting, exhausted
-        while not exhausted and waiting < depth:
+        nonlocal waiting, weight, exhausted
+        while not exhausted and (waiting < depth or (weight < pieces and waiting < 8 * depth)):
             item = next(source, _END)
             if item is _END:
                 exhausted = True
                 return
             task = task_of(item) if is_run(item) else None
             pending.append((item, task, None))
-            waiting += task is not None
+            if task is not None:
+                waiting += 1
+                weight += item.n_pieces
+                submit_all()  # at once: the planners start while this process builds the path ahead
 
     def submit_all() -> None:
         nonlocal pool
@@ -129,6 +134,7 @@ def plan_in_order(
             plan = None
             if task is not None:
                 waiting -= 1
+                weight -= item.n_pieces
                 # Not started anywhere yet (or a single run in view): plan it here rather than wait
                 # idle for it; the planners meanwhile work on the runs ahead.
                 if future is None or future.cancel():

@@ -286,7 +286,8 @@ def post(
         items = build_path(moves, axes=mach.axes, options=path_options, source=name)
         planned = plan_in_order(
             items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
-            is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners))
+            is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners),
+            pieces=READ_AHEAD_PIECES)
         try:
             with contextlib.closing(planned):
                 for item, plan in planned:
@@ -357,6 +358,11 @@ def _pool(planners: int | Executor) -> LocalPool | Executor | None:
     if planners == 1 or not can_fork_planners():
         return None
     return LocalPool(int(planners))
+
+
+# Path pieces of the runs planned ahead beyond _depth: a plan holds about 0.5 kB per piece, so this
+# bounds the plans waiting at a few tens of MB while the other planners go past a long run.
+READ_AHEAD_PIECES = 50_000
 
 
 def _depth(planners: int | Executor) -> int:
