@@ -83,6 +83,54 @@ def test_plans_come_back_in_program_order_equal_to_inline_with_bounded_look_ahea
     executor.shutdown()
 
 
+@pytest.mark.parametrize(("depth", "pieces", "most"), [(2, 0, 2), (2, 5, 5), (2, 10**6, 16), (1, 10**6, 8)])
+def test_runs_are_planned_ahead_beyond_depth_within_the_pieces_budget(depth, pieces, most):
+    """Past ``depth``, runs are read ahead while their pieces fit the budget, up to 8 * depth runs (each
+    run here is one piece: G61 stops at every line)."""
+    machine = load_machine("biglide2")
+    origin = default_origin(machine)
+    moves = "".join(f"G1 X{(-1) ** k * 10} Y{k - 20} F3000\n" for k in range(40))
+    text = "G21 G90 G94 G61\n" + moves + "M2\n"
+    runs = [item for item in _items(text, machine) if not isinstance(item, Stop)]
+    assert len(runs) >= 30
+    executor, release = _Gated(), threading.Event()
+    executor.gate = release
+    planned = plan_in_order(_items(text, machine),
+                            lambda run: RunTask(run, machine, origin, PlanOptions(), "s"),
+                            is_run=lambda item: not isinstance(item, Stop), executor=executor, depth=depth,
+                            pieces=pieces)
+    first = threading.Thread(target=lambda: next(planned))
+    first.start()
+    deadline = threading.Event()
+    deadline.wait(0.5)  # plan_in_order has submitted what it will before it waits for the first run
+    assert executor.submitted == most
+    release.set()
+    first.join()
+    assert sum(1 for _ in planned) + 1 == len(list(_items(text, machine)))
+    executor.shutdown()
+
+
+class _Gated(Executor):
+    """Records submissions; tasks run only once ``gate`` is set."""
+
+    def __init__(self) -> None:
+        self.pool = ThreadPoolExecutor(2)
+        self.submitted = 0
+        self.gate = threading.Event()
+
+    def submit(self, fn, *args, **kwargs) -> Future:
+        self.submitted += 1
+
+        def gated():
+            self.gate.wait()
+            return fn(*args, **kwargs)
+
+        return self.pool.submit(gated)
+
+    def shutdown(self, wait: bool = True, **kwargs) -> None:
+        self.pool.shutdown(wait, **kwargs)
+
+
 def test_a_single_run_never_starts_planners(tmp_path):
     started = []
 
