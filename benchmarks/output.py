@@ -1,23 +1,23 @@
-"""Output-side benchmark of ``post``: this tree's sampling and writers against those of a git revision.
+"""End-to-end ``post`` of this tree against a git revision, side by side, and the MCAP message path.
 
-    python benchmarks/output.py [--against main] [--repeat 5] [--machine biglide3] [-o FILE.md]
+    python benchmarks/output.py [--against main] [--repeat 3] [--machine biglide3] [--jobs N] [-o FILE.md]
 
-The per-sample side of ``post`` is ``sample_run`` (servo-rate samples, post-checked), the joint
-stream (``JointStreamWriter``), the Foxglove viewing channels (``ViewingChannels``: 50 Hz poses and
-joint states, a log message per executed G-code line, the drawn path) and the clock that feeds both
-(``_Clock``: hold samples, peaks). The peer is ``modpkm_cnc/planning/sampling.py``,
-``modpkm_cnc/output/mcap_writer.py``, ``modpkm_cnc/output/viewing.py`` and the ``_Clock`` of
-``modpkm_cnc/planning/post.py`` as of ``--against`` (``git show``), put into ``post`` in place of this
-tree's; everything else (interpreting, planning) is shared. Each program is posted alternately with the
-peer and with this tree, ``--repeat`` times, after one warm-up post each; printed are medians of CPU
-seconds (``time.process_time``, the machine is shared) of the output side (time inside ``sample_run``,
-the clock's writes to both writers, ``gcode_lines`` and the two finishes) and of the whole post.
-Programs (origin from ``fit_origin``): ``vcarve_cereal.ngc`` (long lines),
-``fusion_3018_adaptive_slot.nc`` (short lines) and the first 4000 lines of ``cameo_iso_nnumbered.nc``
-(long runs, 2.4 M samples; the whole program is 11.6 M samples, 40 s a post).
+The revision's tree comes from ``git archive`` into a temporary folder; each post runs in a fresh
+subprocess of either tree (one warm-up post, then ``--repeat`` timed), alternating between the trees,
+on the same programs and options (origin from ``fit_origin``):
 
-Every message (topic, log time, publish time, sequence, data), the metadata (less the compute time
-and the output's name) and the attachments' data of the two posted files are checked to be equal.
+- **CPU s, one process** (``planners=1``): the machine is shared, so this is the cost measure; CPU of
+  the posting process;
+- **wall s, N processes** (``planners=--jobs``, default one per CPU): what a user waits for, with the
+  planner processes' CPU counted in "CPU s, N processes".
+
+Printed are medians, G-code lines per second and whether the two trees' files have the same joint
+stream (every sample, bit for bit) and the same summary (less compute time and output name).
+
+Programs: ``vcarve_cereal.ngc`` and ``openvoronoi_vcarve.ngc`` (long lines: bound by the 1 kHz output),
+``fusion_3018_adaptive_slot.nc`` (short lines), ``LHchips4_generic_iso.ngc`` (dense CAM: bound by
+planning, one 4228-piece run) and the first 4000 lines of ``cameo_iso_nnumbered.nc`` (long runs, 2.4 M
+samples; the whole program is 11.6 M samples).
 
 A second table: µs per message of ``McapWriter.add_messages`` (blocks of 1 to 1000 messages on two
 channels, interleaved, as ``/tool_pose`` and ``/tf``) against one ``mcap.writer.Writer.add_message``
@@ -28,15 +28,16 @@ last chunk and the summary are not timed); the two files are checked to be equal
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import io
+import json
+import os
 import statistics
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 import zlib
-from collections import Counter
 from pathlib import Path
 
 # Run as a script: this tree's package first on sys.path (not an installed one), this folder off it.
@@ -46,101 +47,101 @@ REPO = _HERE.parent
 sys.path.insert(0, str(REPO))
 
 import zstandard  # noqa: E402
-from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import Writer  # noqa: E402
 
-from modpkm_cnc.output import mcap_writer, viewing  # noqa: E402
 from modpkm_cnc.output.mcap_file import McapWriter  # noqa: E402
-from modpkm_cnc.planning import sampling  # noqa: E402
-from modpkm_cnc.planning.post import PostOptions, fit_origin  # noqa: E402
 
-POST = sys.modules["modpkm_cnc.planning.post"]  # the module (the package exports the function as post)
 CAM3 = REPO / ".." / "shared" / "gcode-corpus" / "cam3"
-PROGRAMS = (("vcarve_cereal.ngc", None), ("fusion_3018_adaptive_slot.nc", None),
+PROGRAMS = (("vcarve_cereal.ngc", None), ("openvoronoi_vcarve.ngc", None),
+            ("fusion_3018_adaptive_slot.nc", None), ("LHchips4_generic_iso.ngc", None),
             ("cameo_iso_nnumbered.nc", 4000))
-SOURCES = {"sampling": "modpkm_cnc/planning/sampling.py", "mcap_writer": "modpkm_cnc/output/mcap_writer.py",
-           "viewing": "modpkm_cnc/output/viewing.py", "post": "modpkm_cnc/planning/post.py"}
+
+# One subprocess: post a program with a tree's package, a warm-up then ``repeat`` timed posts; prints
+# {"lines", "samples", "cpu": [...], "wall": [...], "stream": digest of the joint stream, "summary"}.
+_POST = r'''
+import hashlib, json, os, sys, time
+root, program, machine, planners, repeat, out = sys.argv[1:7]
+sys.path.insert(0, root)
+from modpkm_cnc.planning.post import PostOptions, fit_origin, post
+from modpkm_cnc.output import read_joint_stream
+text = open(program, errors="replace").read()
+if len(sys.argv) > 7:
+    text = "\n".join(text.splitlines()[:int(sys.argv[7])] + ["M2", ""])
+options = PostOptions(origin=fit_origin(program, machine, text=text))
+post(program, machine, out, text=text, options=options, planners=int(planners))
+cpu, wall = [], []
+for _ in range(int(repeat)):
+    before, start = os.times(), time.perf_counter()
+    summary = post(program, machine, out, text=text, options=options, planners=int(planners))
+    wall.append(time.perf_counter() - start)
+    after = os.times()
+    cpu.append(sum(after[:4]) - sum(before[:4]))  # user, system, and of the joined planner processes
+s = read_joint_stream(out)
+digest = hashlib.sha256(b"".join(a.tobytes() for a in (s.t, s.q, s.qd, s.qdd))).hexdigest()
+d = summary.to_dict()
+d.pop("compute_time_s"), d.pop("output")
+print(json.dumps({"lines": summary.lines, "samples": summary.samples, "cpu": cpu, "wall": wall,
+                  "stream": digest, "summary": d}))
+'''
 
 
-def peer_module(rev: str, name: str, folder: Path):
-    """The file of module ``name`` (:data:`SOURCES`) at git revision ``rev``, imported as a module."""
-    text = subprocess.run(["git", "-C", str(REPO), "show", f"{rev}:{SOURCES[name]}"], check=True,
-                          capture_output=True, text=True).stdout
-    path = folder / f"{name}_peer.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location(f"{name}_peer", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
+def peer_tree(rev: str, folder: Path) -> Path:
+    """The package and machine files of git revision ``rev`` unpacked under ``folder`` (``git archive``)."""
+    data = subprocess.run(["git", "-C", str(REPO), "archive", rev, "modpkm_cnc", "machines"], check=True,
+                          capture_output=True).stdout
+    root = folder / "peer"
+    with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+        tar.extractall(root, filter="data")
+    return root
 
 
-def _timed(fn, acc: Counter):
-    def call(*args, **kwargs):
-        start = time.process_time()
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            acc["output"] += time.process_time() - start
-    return call
+def run_post(root: Path, program: Path, machine: str, planners: int, repeat: int, out: Path,
+             first_lines: int | None) -> dict:
+    args = [sys.executable, "-c", _POST, str(root), str(program), machine, str(planners), str(repeat),
+            str(out)]
+    if first_lines is not None:
+        args.append(str(first_lines))
+    done = subprocess.run(args, capture_output=True, text=True)
+    if done.returncode:
+        raise SystemExit(f"post of {program.name} with {root} failed:\n{done.stderr}")
+    return json.loads(done.stdout)
 
 
-def _timed_iter(fn, acc: Counter):
-    def call(*args, **kwargs):
-        it = fn(*args, **kwargs)
-        while True:
-            start = time.process_time()
-            try:
-                item = next(it)
-            except StopIteration:
-                return
-            finally:
-                acc["output"] += time.process_time() - start
-            yield item
-    return call
-
-
-class Side:
-    """One implementation of the output side, put into ``post`` while posting; CPU seconds in ``acc``."""
-
-    def __init__(self, machine: str, sample_run, writer_cls, view_cls, clock_cls) -> None:
-        self.machine = machine
-        self.acc: Counter = Counter()
-        self.sample_run = _timed_iter(sample_run, self.acc)
-        self.writer_cls = type("JointStreamWriter", (writer_cls,),
-                               {"finish": _timed(writer_cls.finish, self.acc)})
-        self.view_cls = type("ViewingChannels", (view_cls,),
-                             {m: _timed(getattr(view_cls, m), self.acc) for m in ("gcode_lines", "finish")})
-        # the clock's writes hold both writers' per-sample work (and the peaks it keeps)
-        self.clock_cls = type("_Clock", (clock_cls,), {"_emit": _timed(clock_cls._emit, self.acc)})
-
-    def post(self, program: Path, text: str, output: Path, options: PostOptions) -> tuple[float, float, int]:
-        """(output-side, whole post) CPU seconds of one post, and its samples."""
-        saved = POST.sample_run, POST.JointStreamWriter, POST.ViewingChannels, POST._Clock
-        POST.sample_run, POST.JointStreamWriter, POST.ViewingChannels, POST._Clock = (
-            self.sample_run, self.writer_cls, self.view_cls, self.clock_cls)
-        try:
-            self.acc.clear()
-            start = time.process_time()
-            summary = POST.post(program, self.machine, output, text=text, options=options)
-            return self.acc["output"], time.process_time() - start, summary.samples
-        finally:
-            POST.sample_run, POST.JointStreamWriter, POST.ViewingChannels, POST._Clock = saved
-
-
-def content(path: Path) -> tuple:
-    """What must not change: every message, the metadata (less the compute time and the output's
-    name), the attachments' data."""
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        messages = [(c.topic, m.log_time, m.publish_time, m.sequence, m.data)
-                    for _, c, m in reader.iter_messages(log_time_order=False)]
-    with open(path, "rb") as f:
-        reader = make_reader(io.BytesIO(f.read()))
-        metadata = [(m.name, {k: v for k, v in m.metadata.items() if k not in ("compute_time_s", "output")})
-                    for m in reader.iter_metadata()]
-        attachments = [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
-    return messages, metadata, attachments
+def post_table(args: argparse.Namespace, folder: Path) -> tuple[list[str], bool]:
+    trees = {args.against: peer_tree(args.against, folder), "this tree": REPO}
+    rows, same_all = [], True
+    for name, first_lines in PROGRAMS:
+        program = CAM3 / name
+        runs: dict[tuple[str, int], list[dict]] = {}
+        for _ in range(args.repeat):
+            for planners in (1, args.jobs):
+                for label, root in trees.items():  # alternating: both trees see the same machine load
+                    runs.setdefault((label, planners), []).append(
+                        run_post(root, program, args.machine, planners, 1, folder / "out.mcap", first_lines))
+        med = {key: (statistics.median(r["cpu"][0] for r in rs), statistics.median(r["wall"][0] for r in rs))
+               for key, rs in runs.items()}
+        first = {key: rs[0] for key, rs in runs.items()}
+        a, b = (first[(label, 1)] for label in trees)
+        same = all(first[(label, p)]["stream"] == a["stream"] and first[(label, p)]["summary"] == a["summary"]
+                   for label in trees for p in (1, args.jobs))
+        same_all = same_all and same
+        lines = a["lines"]
+        shown = name if first_lines is None else f"{name} (first {first_lines} lines)"
+        (ca, _), (cb, _) = med[(args.against, 1)], med[("this tree", 1)]
+        (cna, wa), (cnb, wb) = med[(args.against, args.jobs)], med[("this tree", args.jobs)]
+        rows.append(f"| `{shown}` | {lines:,} | {b['samples']:,} | {ca:.3f} | {cb:.3f} | {ca / cb:.2f}× | "
+                    f"{cna:.3f} | {cnb:.3f} | {wa:.3f} | {wb:.3f} | {wa / wb:.2f}× | "
+                    f"{lines / wa:,.0f} → {lines / wb:,.0f} | {'yes' if same else 'NO'} |")
+    return [
+        f"`post` on {args.machine}, {args.against} against this tree: medians of {args.repeat} posts in "
+        f"fresh processes, alternating; CPU s with 1 process, and CPU s and wall s with {args.jobs}.",
+        "",
+        f"| program | lines | samples | CPU 1 {args.against} | CPU 1 this | speed-up | CPU {args.jobs} "
+        f"{args.against} | CPU {args.jobs} this | wall {args.jobs} {args.against} | wall {args.jobs} this | "
+        f"speed-up | lines per wall s | same stream and summary |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        *rows,
+    ], same_all
 
 
 def _messages(n: int) -> tuple[list[int], list[int], list[bytes]]:
@@ -202,57 +203,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--against", default="main", help="git revision of the peer (main)")
     ap.add_argument("--machine", default="biglide3")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes for the wall time")
     ap.add_argument("-o", "--output", type=Path)
     args = ap.parse_args()
-    rows, same_all = [], True
     with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        peer = {name: peer_module(args.against, name, folder) for name in SOURCES}
-        sides = {args.against: Side(args.machine, peer["sampling"].sample_run,
-                                    peer["mcap_writer"].JointStreamWriter, peer["viewing"].ViewingChannels,
-                                    peer["post"]._Clock),
-                 "this tree": Side(args.machine, sampling.sample_run, mcap_writer.JointStreamWriter,
-                                   viewing.ViewingChannels, POST._Clock)}
-        for name, first_lines in PROGRAMS:
-            program = CAM3 / name
-            text = program.read_text(errors="replace")
-            if first_lines is not None:
-                text = "\n".join(text.splitlines()[:first_lines] + ["M2", ""])
-            options = PostOptions(origin=fit_origin(program, args.machine, text=text))
-            out: dict[str, list[float]] = {label: [] for label in sides}
-            whole: dict[str, list[float]] = {label: [] for label in sides}
-            for rep in range(args.repeat + 1):  # the first round warms up
-                for label, side in sides.items():
-                    o, w, samples = side.post(program, text, folder / f"{label}.mcap", options)
-                    if rep:
-                        out[label].append(o)
-                        whole[label].append(w)
-            same = content(folder / f"{args.against}.mcap") == content(folder / "this tree.mcap")
-            same_all = same_all and same
-            a, b = (statistics.median(out[label]) for label in sides)
-            wa, wb = (statistics.median(whole[label]) for label in sides)
-            shown = name if first_lines is None else f"{name} (first {first_lines} lines)"
-            rows.append(f"| `{shown}` | {samples:,} | {a:.2f} | {b:.2f} | "
-                        f"{a / b:.2f}× | {wa:.2f} | {wb:.2f} | {'yes' if same else 'NO'} |")
-    table = [
-        f"Output side of `post` on {args.machine} ({args.against} vs this tree): CPU s, median of "
-        f"{args.repeat}, alternating.",
-        "",
-        f"| program | samples | output {args.against} | output this tree | speed-up | post {args.against} "
-        "| post this tree | same file content |",
-        "|---|---:|---:|---:|---:|---:|---:|---|",
-        *rows,
-        "",
-        f"MCAP messages: µs per message (CPU), median of {args.repeat}.",
-        "",
-        *message_table(args.repeat),
-    ]
+        posts, same = post_table(args, Path(tmp))
+    table = [*posts, "", f"MCAP messages: µs per message (CPU), median of {args.repeat}.", "",
+             *message_table(args.repeat)]
     text = "\n".join(table) + "\n"
     print(text)
     if args.output:
         args.output.write_text(text)
-    if not same_all or "| NO |" in text:
+    if not same or "| NO |" in text:
         sys.exit(1)
 
 
