@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+import sys
 import threading
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
@@ -16,12 +17,13 @@ from modpkm_cnc.kinematics import load_machine
 from modpkm_cnc.output import read_joint_stream
 from modpkm_cnc.path import PathOptions, Stop, build_path
 from modpkm_cnc.planning import PostOptions, post
-from modpkm_cnc.planning.parallel import RunTask, plan_in_order
+from modpkm_cnc.planning.parallel import LocalPool, RunTask, plan_in_order
 from modpkm_cnc.planning.post import default_origin
 from modpkm_cnc.planning.topp import PlanOptions
 from modpkm_cnc.planning.window import plan_run
 
 SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
+POST = sys.modules["modpkm_cnc.planning.post"]  # the module (the package exports the function as post)
 # Runs of different lengths between exact stops, so that planners finish out of order.
 STAIRS = "G21 G90 G94 G61\n" + "".join(
     f"G1 X{(-1) ** k * (5 + 7 * (k % 5)):.1f} Y{k * 3 - 30:.1f} F{3000 + 500 * k}\n" for k in range(16)
@@ -131,6 +133,14 @@ class _Gated(Executor):
         self.pool.shutdown(wait, **kwargs)
 
 
+def test_a_small_program_is_posted_without_planner_processes(tmp_path, monkeypatch):
+    """contour3's runs are short and its stream two segments: starting processes would only cost."""
+    started = []
+    monkeypatch.setattr(LocalPool, "__call__", lambda self: started.append(1) or pytest.fail("started"))
+    post(SAMPLES / "contour3.ngc", "biglide3", tmp_path / "c.mcap", planners=2)
+    assert not started
+
+
 def test_a_single_run_never_starts_planners(tmp_path):
     started = []
 
@@ -147,11 +157,31 @@ def test_a_single_run_never_starts_planners(tmp_path):
     assert sum(plan is not None for _, plan in out) == 1 and not started
 
 
+@pytest.fixture
+def eager_pool(monkeypatch):
+    """Planner processes started for any work (small programs do not pay for them otherwise); counts
+    the pools started."""
+    started = []
+    monkeypatch.setattr(POST, "START_PIECES", 1)
+    monkeypatch.setattr(POST, "START_SEGMENTS", 2)
+    real = LocalPool.__call__
+
+    def call(self):
+        if self.pool is None:
+            started.append(self.processes)
+        return real(self)
+
+    monkeypatch.setattr(LocalPool, "__call__", call)
+    return started
+
+
 @pytest.mark.parametrize("sample, machine", [("contour3", "biglide3"), ("pocket3", "biglide3")])
-def test_post_on_two_processes_writes_the_same_stream_as_on_one(tmp_path, sample, machine):
+def test_post_on_two_processes_writes_the_same_stream_as_on_one(tmp_path, sample, machine, eager_pool):
     program = SAMPLES / f"{sample}.ngc"
     one = post(program, machine, tmp_path / "one.mcap", planners=1)
+    assert not eager_pool
     two = post(program, machine, tmp_path / "two.mcap", planners=2)
+    assert eager_pool == [2]
     assert one.runs >= 5
     a, b = read_joint_stream(tmp_path / "one.mcap"), read_joint_stream(tmp_path / "two.mcap")
     for key in ("t", "q", "qd", "qdd"):
@@ -163,7 +193,7 @@ def test_post_on_two_processes_writes_the_same_stream_as_on_one(tmp_path, sample
     assert not multiprocessing.active_children()  # the planners are gone with the job
 
 
-def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path):
+def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path, eager_pool):
     program = SAMPLES / "bad_out_of_workspace.ngc"
     text = program.read_text().replace("\nG1 X300\n", "\nG4 P0.1\nG1 X100 Y20\nG4 P0.1\nG1 X300\n")
     errors = []
@@ -174,10 +204,11 @@ def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path):
         errors.append(str(info.value))
         assert not out.exists()
     assert errors[0] == errors[1] and ":16:" in errors[0] and "stroke" in errors[0]
+    assert eager_pool == [2]
     assert not multiprocessing.active_children()
 
 
-def test_cancel_stops_the_planners_at_once(tmp_path):
+def test_cancel_stops_the_planners_at_once(tmp_path, eager_pool):
     calls = []
 
     def cancelled() -> bool:
@@ -187,6 +218,7 @@ def test_cancel_stops_the_planners_at_once(tmp_path):
     with pytest.raises(Cancelled):
         post("stairs.ngc", "biglide2", tmp_path / "c.mcap", text=STAIRS, planners=2, cancelled=cancelled,
              options=PostOptions(servo_rate=200.0))
+    assert eager_pool == [2]
     assert not (tmp_path / "c.mcap").exists()
     assert not multiprocessing.active_children()
 

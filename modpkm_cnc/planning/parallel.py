@@ -79,7 +79,7 @@ Item = Any  # a Run or a Stop of :func:`modpkm_cnc.path.build_path`
 
 def plan_in_order(
     items: Iterable[Item], task_of: Callable[[Run], RunTask], *, is_run: Callable[[Item], bool],
-    executor: Executor | Callable[[], Executor] | None, depth: int = 4, pieces: int = 0,
+    executor: Executor | Callable[[], Executor] | None, depth: int = 4, pieces: int = 0, start: int = 1,
 ) -> Iterator[tuple[Item, RunPlan | None]]:
     """``(item, plan)`` for every item in order (``plan`` None for a stop).
 
@@ -88,7 +88,8 @@ def plan_in_order(
     ``8 * depth`` runs: while one planner works on a long run the others go on with the runs after it,
     and memory stays bounded by the pieces). A run reached before its planner started on it is planned
     here (so this is never slower than inline by more than the hand-over); a callable is called for the
-    executor only once a second run is waiting, so a single-run program never starts one. A failed run
+    executor only once the runs waiting besides the longest hold ``start`` pieces, so a program of one
+    run (or of one long run and a few short ones) never starts one: it would only wait. A failed run
     raises when it is reached in order, as it would inline; the runs planned ahead of it are cancelled.
     The executor is the caller's to shut down (see :class:`LocalPool`).
     """
@@ -119,7 +120,8 @@ def plan_in_order(
     def submit_all() -> None:
         nonlocal pool
         if pool is None:
-            if waiting < 2:
+            largest = max((item.n_pieces for item, task, _ in pending if task is not None), default=0)
+            if weight - largest < start:  # what other processes could take off the longest run
                 return
             pool = executor()  # type: ignore[operator]
         for i, (item, task, future) in enumerate(pending):
@@ -178,20 +180,21 @@ class InOrder:
     back in submission order (the first failure raises when its turn comes).
 
     ``executor`` None: each call runs when its result is asked for. Otherwise a callable giving the
-    executor (such as :class:`LocalPool`), called once two calls wait or its pool is up; at most
+    executor (such as :class:`LocalPool`), called once ``start`` calls wait or its pool is up; at most
     ``depth`` wait, and a call whose turn comes before any process started on it runs here instead of
     waiting idle.
     """
 
-    def __init__(self, fn: Callable, executor: Callable[[], Executor] | None, depth: int) -> None:
-        self.fn, self.executor, self.depth = fn, executor, max(1, int(depth))
+    def __init__(self, fn: Callable, executor: Callable[[], Executor] | None, depth: int,
+                 start: int = 2) -> None:
+        self.fn, self.executor, self.depth, self.start = fn, executor, max(1, int(depth)), int(start)
         self._pending: deque[tuple[tuple, Any]] = deque()  # (args, future or None)
 
     def submit(self, *args: Any) -> None:
         self._pending.append((args, None))
         if self.executor is None:
             return
-        if len(self._pending) >= 2 or getattr(self.executor, "pool", None) is not None:
+        if len(self._pending) >= self.start or getattr(self.executor, "pool", None) is not None:
             pool = self.executor()
             for i, (waiting, future) in enumerate(self._pending):
                 if future is None:

@@ -264,7 +264,8 @@ def post(
                           Path(name).name, writer.mcap.chunk_size, mcap_writer.ZSTD_LEVEL)
         # the stream renders on the same local processes as the runs (not on a caller's executor, which
         # may be remote: its results would be the whole file)
-        renders = InOrder(render, pool if isinstance(pool, LocalPool) else None, _depth(planners))
+        renders = InOrder(render, pool if isinstance(pool, LocalPool) else None, _depth(planners),
+                          start=START_SEGMENTS)
         timeline = Timeline(rate, text.splitlines())
         peaks = Peaks(rate, len(mach.joint_names))
 
@@ -287,7 +288,7 @@ def post(
         planned = plan_in_order(
             items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
             is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners),
-            pieces=READ_AHEAD_PIECES)
+            pieces=READ_AHEAD_PIECES, start=START_PIECES)
         try:
             with contextlib.closing(planned):
                 for item, plan in planned:
@@ -363,6 +364,11 @@ def _pool(planners: int | Executor) -> LocalPool | Executor | None:
 # Path pieces of the runs planned ahead beyond _depth: a plan holds about 0.5 kB per piece, so this
 # bounds the plans waiting at a few tens of MB while the other planners go past a long run.
 READ_AHEAD_PIECES = 50_000
+# The planner processes start (~10 ms, and the children's first touches of their copied memory) only
+# for work that pays for them: runs waiting besides the longest with this many pieces (50-170 µs of
+# planning each), or this many stream segments (20 000 ticks, ~20 ms each) waiting to be written.
+START_PIECES = 200
+START_SEGMENTS = 3
 
 
 def _depth(planners: int | Executor) -> int:
