@@ -208,6 +208,24 @@ def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path, eager_
     assert not multiprocessing.active_children()
 
 
+@pytest.mark.parametrize("gap", [0, 6])
+def test_a_bad_line_after_a_failing_run_does_not_hide_it(tmp_path, eager_pool, gap):
+    """Reading the program ahead (for the planners) meets the bad line first; the failing run before it
+    is still the error, with 1 or 2 processes, as inline (``gap``: runs in between)."""
+    program = SAMPLES / "bad_out_of_workspace.ngc"
+    runs = "".join(f"G4 P0.1\nG1 X{k}\n" for k in range(gap))
+    text = program.read_text().replace("G0 Z5\nM5", "G0 Z5\n" + runs + "G4 P0.1\nG1 A5\nM5")
+    assert text != program.read_text()
+    errors = []
+    for n in (1, 2):
+        with pytest.raises(PlanningError) as info:
+            post(program.name, "biglide3", tmp_path / f"{n}.mcap", text=text, planners=n)
+        errors.append(str(info.value))
+        assert not (tmp_path / f"{n}.mcap").exists()
+    assert errors[0] == errors[1] and ":13:" in errors[0] and "stroke" in errors[0]
+    assert not multiprocessing.active_children()
+
+
 def test_cancel_stops_the_planners_at_once(tmp_path, eager_pool):
     calls = []
 

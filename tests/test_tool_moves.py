@@ -32,6 +32,22 @@ def posted(tmp_path_factory):
     return out, summary
 
 
+def test_every_view_tick_has_a_tool_pose_also_in_dwells_and_joint_moves(tmp_path):
+    """Holds (a dwell before the first motion, between runs) and the joint moves of a tool change get
+    their poses too: the rest pose, and the forward kinematics of the tool whose length is moved to."""
+    text = PROGRAM.replace("G0 X0 Y0 Z5\n", "G4 P0.2\nG0 X0 Y0 Z5\nG4 P0.3\n")
+    out = tmp_path / "dwell.mcap"
+    post("g43.ngc", "biglide3", out, text=text)
+    with open(out, "rb") as f:
+        times: dict[str, list[int]] = {}
+        for _, channel, message in make_reader(f).iter_messages():
+            times.setdefault(channel.topic, []).append(message.log_time)
+    assert len(times["/joint_states"]) > 10
+    assert times["/tool_pose"] == times["/tf"] == times["/joint_states"]
+    stream = read_joint_stream(out)
+    assert np.all(stream.qd[: 150] == 0.0)  # the dwell before the first motion holds still
+
+
 def test_single_joint_move_has_the_bang_bang_time():
     v, a = np.array([500.0, 1e9]), np.array([5000.0, 1e9])
     long = joint_move(np.zeros(2), np.array([100.0, 0.0]), v, a)  # cruises: D > v²/a = 50

@@ -179,7 +179,7 @@ class ViewingChannels:
                 channels[topic] = writer.register_channel(topic, "json", sid)
         self._channels: dict[str, int] = dict(channels)
         self._last_line = int(last_line)
-        self._path: list[str] = []  # formatted points
+        self._path: list[np.ndarray] = []
         self._joints = _STAMP + '"joints": [' + ", ".join(
             f'{{"name": {_literal(n)}, "position": {NUMBER}, "velocity": {NUMBER}, "acceleration": {NUMBER}}}'
             for n in self.joint_names) + "]}"
@@ -268,27 +268,22 @@ class ViewingChannels:
                                                                   message, name, line)], self._tick([t]))
 
     def add_path(self, poses: np.ndarray) -> None:
-        """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish` (formatted
-        now: a job adds its runs' poses while it waits for plans, and the drawing is then only a join)."""
-        self._path += _format(_POINT, tip_positions(np.asarray(poses, dtype=float), self.axes))
+        """Collect commanded poses (n, naxes) mm/deg in M for the path drawn by :meth:`finish`."""
+        self._path.append(np.asarray(poses, dtype=float))
 
     def finish(self, t_end: float) -> None:
         """Draw the collected path (if any) and log the end of the job at ``t_end`` (s)."""
         if self._path:
-            self._draw(self._path)
+            self.path(np.concatenate(self._path))
             self._path = []
         self.log(t_end, "job end")
 
     def path(self, poses: np.ndarray, *, t: float = 0.0, max_points: int = 200_000) -> None:
         """The tool path through ``poses`` (n, naxes) mm in M as one line strip (thinned evenly to
         ``max_points``), at log time ``t`` (s; 0 so that it shows from the start)."""
-        self._draw(_format(_POINT, tip_positions(np.asarray(poses, dtype=float), self.axes)), t=t,
-                   max_points=max_points)
-
-    def _draw(self, points: list[str], *, t: float = 0.0, max_points: int = 200_000) -> None:
-        """:meth:`path` of the formatted ``points``."""
-        if len(points) > max_points:
-            points = [points[i] for i in np.linspace(0, len(points) - 1, max_points).round().astype(int)]
+        poses = np.asarray(poses, dtype=float)
+        if len(poses) > max_points:
+            poses = poses[np.linspace(0, len(poses) - 1, max_points).round().astype(int)]
         stamp = _ns(t)
         identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0},
                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
@@ -299,11 +294,13 @@ class ViewingChannels:
                   "frame_locked": True, "metadata": [{"key": "program", "value": self.program}],
                   "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [line],
                   "triangles": [], "texts": [], "models": []}
-        # The points (most of the message) go in as one join; the last '"points": []' is the line's
-        # (nothing after it holds text of the program).
-        head, key, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
-        text = head + key + "[" + ", ".join(points) + "]" + tail[len("[]"):]
-        self._add([PATH_TOPIC], np.array([stamp]), [text], self._tick([t]))
+        # The points (most of the message) go in by one format operation; the last '"points": []' is
+        # the line's (nothing after it holds text of the program).
+        head, points, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
+        xyz = tip_positions(poses, self.axes)
+        strip = ", ".join([_POINT] * len(xyz)) % tuple(xyz.ravel().tolist())
+        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]],
+                  self._tick([t]))
 
 
 def write_viewing(writer: McapWriter | Writer, machine, t: np.ndarray, q: np.ndarray, qd: np.ndarray,

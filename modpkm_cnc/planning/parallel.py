@@ -106,11 +106,18 @@ def plan_in_order(
     def read_ahead() -> None:
         nonlocal waiting, weight, exhausted
         while not exhausted and (waiting < depth or (weight < pieces and waiting < 8 * depth)):
-            item = next(source, _END)
+            try:
+                item = next(source, _END)
+                task = task_of(item) if item is not _END and is_run(item) else None
+            except Exception as exc:  # noqa: BLE001 (raised again, in order)
+                # a bad line further on is reported only once the runs before it are handed out, as
+                # it would be inline: an earlier failure (planning, post-check) comes first
+                pending.append((_Failed(exc), None, None))
+                exhausted = True
+                return
             if item is _END:
                 exhausted = True
                 return
-            task = task_of(item) if is_run(item) else None
             pending.append((item, task, None))
             if task is not None:
                 waiting += 1
@@ -119,6 +126,8 @@ def plan_in_order(
 
     def submit_all() -> None:
         nonlocal pool
+        if pool is None and getattr(executor, "pool", None) is not None:
+            pool = executor()  # type: ignore[operator]  (started by the caller's other work)
         if pool is None:
             largest = max((item.n_pieces for item, task, _ in pending if task is not None), default=0)
             if weight - largest < start:  # what other processes could take off the longest run
@@ -133,6 +142,8 @@ def plan_in_order(
         submit_all()
         while pending:
             item, task, future = pending.popleft()
+            if isinstance(item, _Failed):
+                raise item.error
             plan = None
             if task is not None:
                 waiting -= 1
@@ -153,6 +164,13 @@ def plan_in_order(
 
 
 _END = object()
+
+
+@dataclass(frozen=True)
+class _Failed:
+    """Where reading the items failed: raised when reached."""
+
+    error: Exception
 
 
 class LocalPool:
@@ -180,9 +198,10 @@ class InOrder:
     back in submission order (the first failure raises when its turn comes).
 
     ``executor`` None: each call runs when its result is asked for. Otherwise a callable giving the
-    executor (such as :class:`LocalPool`), called once ``start`` calls wait or its pool is up; at most
-    ``depth`` wait, and a call whose turn comes before any process started on it runs here instead of
-    waiting idle.
+    executor (such as :class:`LocalPool`), called once ``start`` calls wait or its pool is up. Every
+    call waiting is submitted; :meth:`ready` takes results until at most ``depth`` are left (so that
+    finished results do not pile up), and a call whose turn comes before any process started on it
+    runs here instead of waiting idle.
     """
 
     def __init__(self, fn: Callable, executor: Callable[[], Executor] | None, depth: int,

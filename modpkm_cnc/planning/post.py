@@ -303,28 +303,27 @@ def post(
                     cond.add(plan)
                     length += item.length
                     view.add_path(plan.space.poses(plan.s[:: max(1, plan.s.size // 2000)]))  # to look at
-                    q_start = plan.space.derivatives(plan.s[:1])[0][0]
-                    if timeline.q is None:
-                        timeline.rest_at(q_start)  # a dwell before the first motion waits at its start
+                    start_pose, q_start = (a[0] for a in plan.space.jet(plan.s[:1])[:2])
+                    if timeline.q is None:  # a dwell before the first motion waits at its start
+                        timeline.rest_at(q_start, start_pose)
                     elif np.any(np.abs(q_start - timeline.q) > 1e-9):
                         # a new tool length: the actuators move to the run's start before it (LinuxCNC
                         # lets the next move absorb the offset; a jump in the stream would be an infinite
                         # speed)
                         move = joint_move(timeline.q, q_start, tool.vmax * derate, tool.amax * derate)
-                        check_joint_move(tool, move, plan.space.poses(plan.s[:1])[0], file=name,
-                                         line=int(item.lines[0]))
-                        timeline.move(move, t_end)
+                        check_joint_move(tool, move, start_pose, file=name, line=int(item.lines[0]))
+                        timeline.move(move, t_end, tool, start_pose)
                         tool_moves.append((t_end, t_end + move.duration, int(item.lines[0])))
                         t_end += move.duration
-                        timeline.rest_at(q_start)
+                        timeline.rest_at(q_start, start_pose)
                     timeline.run(plan, t_end)
                     t_end += plan.duration
-                    timeline.rest_at(plan.space.derivatives(plan.s[-1:])[0][0])
+                    timeline.rest_at(*(a[0] for a in plan.space.jet(plan.s[-1:])[1::-1]))
                     write_stream()
                     report("plan", min(1.0, float(np.max(item.lines)) / max(lines, 1)))
             report("plan", 1.0)
             if timeline.q is None:  # nothing moved: the machine waits at the program zero
-                timeline.rest_at(_rest_pose(mach, origin, name))
+                timeline.rest_at(_rest_pose(mach, origin, name), origin)
             # The stream ends on the first tick at or after the end, at rest on the final pose.
             timeline.hold_until(int(np.ceil(t_end * rate - 1e-9)) + 1)
             write_stream(final=True)

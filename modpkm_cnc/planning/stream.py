@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -47,11 +48,12 @@ class StreamSpec:
 
 @dataclass(frozen=True)
 class Hold:
-    """Ticks [k_a, k_b) at rest at ``q`` (nj,)."""
+    """Ticks [k_a, k_b) at rest at ``q`` (nj,), the tool at ``pose`` (naxes,) in M."""
 
     k_a: int
     k_b: int
     q: np.ndarray
+    pose: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -66,12 +68,15 @@ class RunPart:
 
 @dataclass(frozen=True)
 class MovePart:
-    """Ticks [k_a, k_b) of a synchronised joint move started at ``t0`` (s)."""
+    """Ticks [k_a, k_b) of a synchronised joint move started at ``t0`` (s) on ``machine``: the tool poses
+    along it are its forward kinematics, on the assembly branch of the pose ``seed`` (naxes,)."""
 
     k_a: int
     k_b: int
     move: JointMove
     t0: float
+    machine: Any
+    seed: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -135,11 +140,13 @@ def render(spec: StreamSpec, segment: Segment) -> Rendered:
                 k_b = min(k + _BLOCK, event.k_b)
                 q = np.broadcast_to(event.q, (k_b - k, names))
                 zero = np.zeros_like(q)
-                emit(k, np.arange(k, k_b) / spec.rate, q, zero, zero)
+                emit(k, np.arange(k, k_b) / spec.rate, q, zero, zero,
+                     np.broadcast_to(event.pose, (k_b - k, event.pose.size)))
         elif isinstance(event, MovePart):
             k0, t, q, qd, qdd = sample_joint_move(event.move, spec.rate, event.t0)
             part = slice(event.k_a - k0, event.k_b - k0)
-            emit(event.k_a, t[part], q[part], qd[part], qdd[part])
+            emit(event.k_a, t[part], q[part], qd[part], qdd[part],
+                 event.machine.forward(q[part], seed=event.seed, check=False))
         else:
             plan = event.plan
             run = plan.space.run
@@ -209,7 +216,8 @@ class Timeline:
         self.rate, self.source_lines = rate, source_lines
         self.size = int(SEGMENT_TICKS if segment_ticks is None else segment_ticks)
         self.next_k = 0  # next tick to lay out
-        self.q: np.ndarray | None = None  # position held between runs
+        self.q: np.ndarray | None = None  # position held between runs, and the tool pose there
+        self.pose: np.ndarray | None = None
         self._events: list[Event] = []
         self._texts: dict[int, str] = {}
         self._k_a = 0
@@ -220,23 +228,23 @@ class Timeline:
     def log(self, t: float, message: str, line: int = 0) -> None:
         self._events.append(Log(t, message, line))
 
-    def rest_at(self, q: np.ndarray) -> None:
-        """The position held from now on."""
-        self.q = np.asarray(q, dtype=float)
+    def rest_at(self, q: np.ndarray, pose: np.ndarray) -> None:
+        """The actuator position (nj,) held from now on, and the tool pose (naxes,) in M it gives."""
+        self.q, self.pose = np.asarray(q, dtype=float), np.asarray(pose, dtype=float)
 
     def hold_until(self, k_end: int) -> None:
         """Ticks next_k .. k_end - 1 at rest at ``q``."""
         if self.q is None:
             return
-        q = self.q
-        self._lay(k_end, lambda k_a, k_b: Hold(k_a, k_b, q))
+        q, pose = self.q, self.pose
+        self._lay(k_end, lambda k_a, k_b: Hold(k_a, k_b, q, pose))
 
-    def move(self, move: JointMove, t0: float) -> None:
-        """A joint move started at ``t0`` (s)."""
+    def move(self, move: JointMove, t0: float, machine, seed: np.ndarray) -> None:
+        """A joint move started at ``t0`` (s) on ``machine`` (see :class:`MovePart`)."""
         k0 = int(np.ceil(t0 * self.rate - 1e-9))
         k1 = int(np.floor((t0 + move.duration) * self.rate + 1e-9)) + 1
         self.hold_until(k0)
-        self._lay(k1, lambda k_a, k_b: MovePart(k_a, k_b, move, t0))
+        self._lay(k1, lambda k_a, k_b: MovePart(k_a, k_b, move, t0, machine, seed))
 
     def run(self, plan: RunPlan, t0: float) -> None:
         """A planned run started at ``t0`` (s); each part carries only its window of the plan."""
