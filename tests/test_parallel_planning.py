@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 import threading
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
@@ -16,7 +17,7 @@ from modpkm_cnc.interpreter import interpret
 from modpkm_cnc.kinematics import load_machine
 from modpkm_cnc.output import read_joint_stream
 from modpkm_cnc.path import PathOptions, Stop, build_path
-from modpkm_cnc.planning import PostOptions, post
+from modpkm_cnc.planning import PostOptions, parallel, post
 from modpkm_cnc.planning.parallel import LocalPool, RunTask, plan_in_order
 from modpkm_cnc.planning.post import default_origin
 from modpkm_cnc.planning.topp import PlanOptions
@@ -224,6 +225,18 @@ def test_a_bad_line_after_a_failing_run_does_not_hide_it(tmp_path, eager_pool, g
         assert not (tmp_path / f"{n}.mcap").exists()
     assert errors[0] == errors[1] and ":13:" in errors[0] and "stroke" in errors[0]
     assert not multiprocessing.active_children()
+
+
+def _die(task):
+    os._exit(3)  # a planner process killed (out of memory, by a signal)
+
+
+def test_a_planner_process_that_dies_is_a_clear_error(tmp_path, eager_pool, monkeypatch):
+    monkeypatch.setattr(parallel, "plan_task", _die)
+    with pytest.raises(PlanningError, match="planner processes stopped"):
+        post("stairs.ngc", "biglide2", tmp_path / "d.mcap", text=STAIRS, planners=2)
+    assert eager_pool == [2]
+    assert not (tmp_path / "d.mcap").exists()
 
 
 def test_cancel_stops_the_planners_at_once(tmp_path, eager_pool):

@@ -19,7 +19,7 @@ import os
 import platform
 import time
 from collections.abc import Callable
-from concurrent.futures import Executor
+from concurrent.futures import BrokenExecutor, Executor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -331,6 +331,9 @@ def post(
         except Cancelled:
             renders.cancel()
             raise
+        except BrokenExecutor as exc:  # a planner process died (killed, out of memory): no traceback
+            raise PlanningError(f"the planner processes stopped ({exc}); post again, or on one process "
+                                "(--jobs 1)", file=name) from exc
         except ModpkmError:
             # What was laid out before a failure of planning is checked first: a violation found there
             # is earlier in the program, and is the error a sequential post would have reported.
