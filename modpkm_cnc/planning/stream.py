@@ -255,7 +255,7 @@ class Timeline:
 
         def part(k_a: int, k_b: int) -> RunPart:
             window = plan_window(plan, k_a / self.rate - t0, (k_b - 1) / self.rate - t0)
-            for line in np.unique(window.space.run.lines).tolist():
+            for line in dict.fromkeys(window.space.run.lines.tolist()):  # a few lines: no np.unique
                 if line not in self._texts:
                     self._texts[line] = self._line_text(line)
             self._last_tick = (window, t0, k_b - 1)
