@@ -142,6 +142,41 @@ def test_a_small_program_is_posted_without_planner_processes(tmp_path, monkeypat
     assert not started
 
 
+def test_short_runs_travel_in_groups_and_come_back_in_order():
+    machine = load_machine("biglide2")
+    origin = default_origin(machine)
+    options = PlanOptions()
+    inline = [plan_run(item, machine, origin, options, "s") for item in _items(STAIRS, machine)
+              if not isinstance(item, Stop)]
+    executor = Recording()
+    got = [plan for _, plan in plan_in_order(
+        _items(STAIRS, machine), lambda run: RunTask(run, machine, origin, options, "s"),
+        is_run=lambda item: not isinstance(item, Stop), executor=executor, depth=16, group=4)
+        if plan is not None]
+    assert [p.duration for p in got] == [p.duration for p in inline]
+    assert all(np.array_equal(a.sd, b.sd) for a, b in zip(got, inline, strict=True))
+    assert executor.submitted <= len(inline) // 2  # one-piece runs, four a task (less the inline ones)
+    executor.shutdown()
+
+
+def test_a_failing_run_inside_a_group_fails_in_order():
+    """The runs of the group before it are handed out first, as inline; then its error."""
+    machine = load_machine("biglide2")
+    origin = default_origin(machine)
+    text = STAIRS.replace("M2\n", "G1 X900 Y0\nG1 X0 Y0\nM2\n")  # out of reach, then a good run
+    executor = Recording()
+    planned = plan_in_order(_items(text, machine),
+                            lambda run: RunTask(run, machine, origin, PlanOptions(), "s"),
+                            is_run=lambda item: not isinstance(item, Stop), executor=executor, depth=32,
+                            group=100)
+    got = []
+    with pytest.raises(PlanningError, match=":18:"):
+        for _, plan in planned:
+            got.append(plan)
+    assert sum(plan is not None for plan in got) == 16
+    executor.shutdown()
+
+
 def test_a_single_run_never_starts_planners(tmp_path):
     started = []
 

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from modpkm_cnc.errors import ModpkmError
 from modpkm_cnc.planning import kernels
 from modpkm_cnc.planning.joint_path import JointSpace
 from modpkm_cnc.planning.topp import PlanOptions, RunPlan
@@ -56,6 +57,19 @@ def plan_task(task: RunTask) -> RunPlan:
     return dataclasses.replace(plan, space=None)
 
 
+def plan_tasks(tasks: list[RunTask]) -> list[RunPlan | ModpkmError]:
+    """:func:`plan_task` of consecutive runs, one hand-over for all (a task costs ~1 ms of pickling and
+    messaging, more than a short run's plan); up to the first that fails, whose error takes its place."""
+    plans: list[RunPlan | ModpkmError] = []
+    for task in tasks:
+        try:
+            plans.append(plan_task(task))
+        except ModpkmError as exc:
+            plans.append(exc)
+            break
+    return plans
+
+
 def local_executor(processes: int) -> Executor:
     """``processes`` local planner processes. Forked while this process has a single thread (instant:
     the children inherit the loaded planner), from a fork server otherwise (forking a threaded process
@@ -80,6 +94,7 @@ Item = Any  # a Run or a Stop of :func:`modpkm_cnc.path.build_path`
 def plan_in_order(
     items: Iterable[Item], task_of: Callable[[Run], RunTask], *, is_run: Callable[[Item], bool],
     executor: Executor | Callable[[], Executor] | None, depth: int = 4, pieces: int = 0, start: int = 1,
+    group: int = 0,
 ) -> Iterator[tuple[Item, RunPlan | None]]:
     """``(item, plan)`` for every item in order (``plan`` None for a stop).
 
@@ -91,6 +106,7 @@ def plan_in_order(
     executor only once the runs waiting besides the longest hold ``start`` pieces, so a program of one
     run (or of one long run and a few short ones) never starts one: it would only wait. A failed run
     raises when it is reached in order, as it would inline; the runs planned ahead of it are cancelled.
+    Consecutive runs go to the executor together until they hold ``group`` pieces (0: one run a task).
     The executor is the caller's to shut down (see :class:`LocalPool`).
     """
     if executor is None:
@@ -98,7 +114,8 @@ def plan_in_order(
             yield item, (plan_run(*_args(task_of(item))) if is_run(item) else None)
         return
     source = iter(items)
-    pending: deque[tuple[Item, RunTask | None, Any]] = deque()  # (item, task, future or None)
+    # (item, task, None or (future, index of the run in the future's group))
+    pending: deque[tuple[Item, RunTask | None, tuple[Any, int] | None]] = deque()
     waiting = weight = 0  # runs in ``pending`` and their path pieces
     pool: Executor | None = executor if isinstance(executor, Executor) else None
     exhausted = False
@@ -122,9 +139,10 @@ def plan_in_order(
             if task is not None:
                 waiting += 1
                 weight += item.n_pieces
-                submit_all()  # at once: the planners start while this process builds the path ahead
+                submit_all(whole=True)  # at once: planners start while this process builds the path ahead
 
-    def submit_all() -> None:
+    def submit_all(whole: bool = False) -> None:
+        """Hand the runs waiting to the executor in groups; with ``whole``, full groups only."""
         nonlocal pool
         if pool is None and getattr(executor, "pool", None) is not None:
             pool = executor()  # type: ignore[operator]  (started by the caller's other work)
@@ -133,15 +151,29 @@ def plan_in_order(
             if weight - largest < start:  # what other processes could take off the longest run
                 return
             pool = executor()  # type: ignore[operator]
-        for i, (item, task, future) in enumerate(pending):
-            if task is not None and future is None:
-                pending[i] = (item, task, pool.submit(plan_task, _for(pool, task)))
+        members: list[int] = []
+        size = 0
+        for i, (item, task, slot) in enumerate(pending):
+            if task is None or slot is not None:
+                continue
+            members.append(i)
+            size += item.n_pieces
+            if size >= group:
+                send(members)
+                members, size = [], 0
+        if members and not whole:
+            send(members)
+
+    def send(members: list[int]) -> None:
+        future = pool.submit(plan_tasks, _for(pool, [pending[i][1] for i in members]))
+        for n, i in enumerate(members):
+            pending[i] = (pending[i][0], pending[i][1], (future, n))
 
     try:
         read_ahead()
         submit_all()
         while pending:
-            item, task, future = pending.popleft()
+            item, task, slot = pending.popleft()
             if isinstance(item, _Failed):
                 raise item.error
             plan = None
@@ -149,18 +181,26 @@ def plan_in_order(
                 waiting -= 1
                 weight -= item.n_pieces
                 # Not started anywhere yet (or a single run in view): plan it here rather than wait
-                # idle for it; the planners meanwhile work on the runs ahead.
-                if future is None or future.cancel():
+                # idle for it; the planners meanwhile work on the runs ahead (the rest of its group
+                # goes out again).
+                if slot is None or slot[0].cancel():
+                    if slot is not None:
+                        for i, (other, other_task, other_slot) in enumerate(pending):
+                            if other_slot is not None and other_slot[0] is slot[0]:
+                                pending[i] = (other, other_task, None)
                     plan = plan_run(*_args(task))
                 else:
-                    plan = dataclasses.replace(future.result(), space=task.space())
+                    result = slot[0].result()[slot[1]]
+                    if isinstance(result, ModpkmError):
+                        raise result
+                    plan = dataclasses.replace(result, space=task.space())
             read_ahead()
             submit_all()  # keep the planners busy while the caller samples this one
             yield item, plan
     finally:
-        for _, _, future in pending:
-            if future is not None:
-                future.cancel()
+        for _, _, slot in pending:
+            if slot is not None:
+                slot[0].cancel()
 
 
 _END = object()

@@ -288,7 +288,7 @@ def post(
         planned = plan_in_order(
             items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
             is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners),
-            pieces=READ_AHEAD_PIECES, start=START_PIECES)
+            pieces=READ_AHEAD_PIECES, start=START_PIECES, group=GROUP_PIECES)
         try:
             with contextlib.closing(planned):
                 for item, plan in planned:
@@ -371,6 +371,9 @@ READ_AHEAD_PIECES = 50_000
 # planning each), or this many stream segments (20 000 ticks, ~20 ms each) waiting to be written.
 START_PIECES = 200
 START_SEGMENTS = 3
+# Short runs travel to the planners together, up to this many pieces a task: a task costs ~1 ms of
+# pickling and messaging on both sides, more than planning a run of a few lines.
+GROUP_PIECES = 200
 
 
 def _depth(planners: int | Executor) -> int:
