@@ -114,8 +114,8 @@ def plan_in_order(
             yield item, (plan_run(*_args(task_of(item))) if is_run(item) else None)
         return
     source = iter(items)
-    # (item, task, None or (future, index of the run in the future's group))
-    pending: deque[tuple[Item, RunTask | None, tuple[Any, int] | None]] = deque()
+    # (item, task, None or (future, index of the run in the future's group, None: a task of its own))
+    pending: deque[tuple[Item, RunTask | None, tuple[Any, int | None] | None]] = deque()
     waiting = weight = 0  # runs in ``pending`` and their path pieces
     pool: Executor | None = executor if isinstance(executor, Executor) else None
     exhausted = False
@@ -165,7 +165,12 @@ def plan_in_order(
             send(members)
 
     def send(members: list[int]) -> None:
-        future = pool.submit(plan_tasks, _for(pool, [pending[i][1] for i in members]))
+        tasks = [pending[i][1] for i in members]
+        if len(tasks) == 1:  # what any executor takes (the distributed service's plans plan_task only)
+            pending[members[0]] = (pending[members[0]][0], tasks[0],
+                                   (pool.submit(plan_task, _for(pool, tasks[0])), None))
+            return
+        future = pool.submit(plan_tasks, _for(pool, tasks))
         for n, i in enumerate(members):
             pending[i] = (pending[i][0], pending[i][1], (future, n))
 
@@ -190,7 +195,8 @@ def plan_in_order(
                                 pending[i] = (other, other_task, None)
                     plan = plan_run(*_args(task))
                 else:
-                    result = slot[0].result()[slot[1]]
+                    future, n = slot
+                    result = future.result() if n is None else future.result()[n]
                     if isinstance(result, ModpkmError):
                         raise result
                     plan = dataclasses.replace(result, space=task.space())

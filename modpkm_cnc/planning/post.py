@@ -288,7 +288,8 @@ def post(
         planned = plan_in_order(
             items, lambda run: RunTask(run, _with_tool(mach, run, tooled), origin, plan_options, name),
             is_run=lambda item: not isinstance(item, Stop), executor=pool, depth=_depth(planners),
-            pieces=READ_AHEAD_PIECES, start=START_PIECES, group=GROUP_PIECES)
+            pieces=READ_AHEAD_PIECES, start=START_PIECES,
+            group=GROUP_PIECES if isinstance(pool, LocalPool) else 0)  # a caller's executor: plan_task
         try:
             with contextlib.closing(planned):
                 for item, plan in planned:
