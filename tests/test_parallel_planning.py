@@ -64,12 +64,17 @@ def _items(text: str, machine):
     return build_path(interpret("stairs.ngc", text=text), axes=machine.axes, options=options, source="s")
 
 
+def _inline(text: str, machine, origin, options) -> list:
+    """The plans of the program's runs, one after another in this process."""
+    return [plan_run(item, machine, origin, options, "s") for item in _items(text, machine)
+            if not isinstance(item, Stop)]
+
+
 def test_plans_come_back_in_program_order_equal_to_inline_with_bounded_look_ahead():
     machine = load_machine("biglide2")
     origin = default_origin(machine)
     options = PlanOptions()
-    inline = [plan_run(item, machine, origin, options, "s") for item in _items(STAIRS, machine)
-              if not isinstance(item, Stop)]
+    inline = _inline(STAIRS, machine, origin, options)
     executor = Recording()
     got = [(item, plan) for item, plan in plan_in_order(
         _items(STAIRS, machine), lambda run: RunTask(run, machine, origin, options, "s"),
@@ -146,8 +151,7 @@ def test_short_runs_travel_in_groups_and_come_back_in_order():
     machine = load_machine("biglide2")
     origin = default_origin(machine)
     options = PlanOptions()
-    inline = [plan_run(item, machine, origin, options, "s") for item in _items(STAIRS, machine)
-              if not isinstance(item, Stop)]
+    inline = _inline(STAIRS, machine, origin, options)
     executor = Recording()
     got = [plan for _, plan in plan_in_order(
         _items(STAIRS, machine), lambda run: RunTask(run, machine, origin, options, "s"),
