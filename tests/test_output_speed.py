@@ -22,6 +22,7 @@ import pytest
 from jsonref import Measured, dumps
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from mcapcontent import content
 
 from modpkm_cnc.output import JointStreamWriter, read_joint_stream
 from modpkm_cnc.output.mcap_file import McapWriter
@@ -123,17 +124,6 @@ class _PlainView(ViewingChannels):
                                     m.sequence)
 
 
-def _content(path: Path) -> tuple[list, list, list]:
-    """Messages in file order, metadata less what differs between two posts, attachment data."""
-    with open(path, "rb") as f:
-        reader = make_reader(io.BytesIO(f.read()))
-    messages = [(c.topic, c.metadata, s.name if s else None, m.log_time, m.publish_time, m.sequence, m.data)
-                for s, c, m in reader.iter_messages(log_time_order=False)]
-    metadata = [(m.name, {k: v for k, v in m.metadata.items() if k not in ("compute_time_s", "output")})
-                for m in reader.iter_metadata()]
-    return messages, metadata, [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
-
-
 @pytest.mark.parametrize(("program", "machine"), [("contour3", "biglide3"), ("simultaneous5", "biglide5")])
 def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, program, machine):
     """Segments of 1777 ticks: runs and holds cut across segments, each rendered on its own."""
@@ -144,7 +134,7 @@ def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, progr
     monkeypatch.setattr(POST, "ViewingChannels", _PlainView)
     plain = post(SAMPLES / f"{program}.ngc", machine, tmp_path / "plain.mcap")
     assert fast.samples == plain.samples > 1000
-    got, want = _content(tmp_path / "fast.mcap"), _content(tmp_path / "plain.mcap")
+    got, want = content(tmp_path / "fast.mcap"), content(tmp_path / "plain.mcap")
     topics = {m[0] for m in want[0]}
     assert {JOINT_TOPIC, JOINT_STATES_TOPIC, TOOL_POSE_TOPIC, TF_TOPIC, LOG_TOPIC} <= topics
     assert got == want

@@ -24,6 +24,7 @@ from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, SeekingReader, breakup_chunk, make_reader
 from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
+from mcapcontent import content
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.interpreter import interpret
@@ -95,16 +96,6 @@ def _post(tmp_path: Path, key: str, name: str, **kwargs):
     out = tmp_path / name
     summary = post(display, machine, out, text=text, **kwargs)
     return summary, out
-
-
-def _content(path: Path) -> tuple[list, list, list]:
-    """Every message in file order, the metadata less what differs between two posts, the attachments."""
-    reader = make_reader(io.BytesIO(path.read_bytes()))
-    messages = [(c.topic, c.metadata, s.name if s else None, m.log_time, m.publish_time, m.sequence, m.data)
-                for s, c, m in reader.iter_messages(log_time_order=False)]
-    metadata = [(m.name, {k: v for k, v in m.metadata.items() if k not in ("compute_time_s", "output")})
-                for m in reader.iter_metadata()]
-    return messages, metadata, [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
 
 
 def _comparable(summary) -> dict:
@@ -353,7 +344,7 @@ def test_the_segment_size_does_not_change_the_stream(tmp_path, monkeypatch, key,
         assert view == ref_view, size
         assert _comparable(summary) == _comparable(reference)
         # the /joint_stream batches are cut where the segments are: the samples above, not the messages
-        assert _content(out)[1:] == _content(ref_out)[1:]  # metadata and attachments
+        assert content(out)[1:] == content(ref_out)[1:]  # metadata and attachments
 
 
 @pytest.mark.slow
@@ -391,7 +382,7 @@ def test_two_planners_write_the_file_one_does_rendering_segments_on_the_processe
     assert not multiprocessing.active_children()
     assert one.runs >= 5 and one.samples > 40 * 500
     assert {p.name for p in pids.iterdir()} - {str(os.getpid())}, "no segment rendered on a planner process"
-    got, want = _content(out2), _content(out1)
+    got, want = content(out2), content(out1)
     assert {m[0] for m in want[0]} == {JOINT_TOPIC, *VIEW_TOPICS}
     assert got == want
     assert _comparable(two) == _comparable(one)

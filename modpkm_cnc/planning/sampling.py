@@ -32,7 +32,7 @@ class SampleBlock:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
-    poses: np.ndarray | None = None  # tool poses (n, naxes) in M, mm/deg
+    poses: np.ndarray  # tool poses (n, naxes) in M, mm/deg
 
 
 def sample_indices(t0: float, duration: float, rate: float) -> tuple[int, int]:
