@@ -190,15 +190,20 @@ def _view_messages(cls, poses: np.ndarray) -> list[tuple]:
             for _, c, m in make_reader(io.BytesIO(out.getvalue())).iter_messages(log_time_order=False)]
 
 
-def test_repeated_poses_are_formatted_as_each_one_alone():
-    """Runs of equal orientations and positions, and -0.0 beside 0.0 (equal, but not in text)."""
+def test_poses_are_written_in_fixed_point():
+    """Repeated poses, -0.0 beside 0.0 (the same text: 0.0), values below 1e-9 of a unit (0.0)."""
     poses = np.zeros((7, 5))
     poses[2:4, 3] = 10.0
     poses[5, 4] = -0.0
     poses[6, 0] = -0.0
+    poses[6, 1] = 4e-7  # mm: 4e-10 m
+    poses[4, 2] = 1234.5678901234  # mm
     got = _view_messages(ViewingChannels, poses)
     assert got == _view_messages(_PlainView, poses)
+    frames = [json.loads(m[3]) for m in got if m[0] == TF_TOPIC]
     rot = [m[3].split(b'"rotation": ')[1] for m in got if m[0] == TF_TOPIC]
-    xyz = [m[3].split(b'"translation": ')[1].split(b", \"rotation")[0] for m in got if m[0] == TF_TOPIC]
-    assert rot[0] == rot[1] == rot[4] != rot[2] == rot[3] and rot[5] != rot[4]
-    assert xyz[5] == xyz[0] != xyz[6]
+    assert rot[0] == rot[1] == rot[4] == rot[5] == b'{"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}'
+    assert rot[2] == rot[3] != rot[0]
+    assert b'"translation": {"x": 0.0, "y": 0.0, "z": 0.0}' in [m[3] for m in got if m[0] == TF_TOPIC][6]
+    assert frames[4]["translation"]["z"] == 1.234567890  # m, to 1e-9
+    assert math.isclose(frames[2]["rotation"]["x"], math.sin(math.radians(5.0)), abs_tol=5e-10)

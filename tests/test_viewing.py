@@ -86,8 +86,8 @@ def test_joint_states_are_the_decimated_stream_in_si_units(viewed):
     vel = np.array([[j["velocity"] for j in json.loads(m.data)["joints"]] for _, _, m in items])
     names = [j["name"] for j in json.loads(items[0][2].data)["joints"]]
     assert tuple(names) == rec.joint_names
-    np.testing.assert_allclose(pos, rec.q[k] / 1000.0, rtol=5e-9, atol=0)  # 9 significant digits
-    np.testing.assert_allclose(vel, rec.qd[k] / 1000.0, rtol=5e-9, atol=0)
+    np.testing.assert_allclose(pos, rec.q[k] / 1000.0, rtol=1e-15, atol=5e-10)  # fixed point to 1e-9
+    np.testing.assert_allclose(vel, rec.qd[k] / 1000.0, rtol=1e-15, atol=5e-10)
     times = np.array([m.log_time for _, _, m in items])
     np.testing.assert_array_equal(times, np.round(rec.t[k] * 1e9).astype(np.int64))
     stamp = json.loads(items[3][2].data)["timestamp"]
@@ -125,7 +125,7 @@ def test_tool_pose_and_frame_follow_forward_kinematics(viewed):
     poses = rp.poses[::step]
     tip = np.array([[m["pose"]["position"][c] for c in "xyz"] for m in
                     (json.loads(x.data) for _, _, x in msgs["/tool_pose"])])
-    np.testing.assert_allclose(tip * 1000.0, poses[:, :3], atol=1e-9)
+    np.testing.assert_allclose(tip * 1000.0, poses[:, :3], rtol=0, atol=5e-7)  # mm: written to 1e-9 m
     tf = [json.loads(x.data) for _, _, x in msgs["/tf"]]
     assert {f["parent_frame_id"] for f in tf} == {"machine"} and {f["child_frame_id"] for f in tf} == {"tool"}
     # the tool frame's z axis is the tool axis: R_y(B) R_x(A) e_z

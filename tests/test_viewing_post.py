@@ -49,4 +49,4 @@ def test_viewing_written_alongside_the_stream(tmp_path):
                  make_reader(f).iter_messages(topics=["/tool_pose"])]
     # unseeded forward kinematics of the kept samples (what post would write) is the seeded one
     tip = np.array([[p[c] for c in "xyz"] for p in poses]) * 1000.0
-    np.testing.assert_allclose(tip, rp.poses[::20, :3], atol=1e-9)
+    np.testing.assert_allclose(tip, rp.poses[::20, :3], rtol=0, atol=5e-7)  # mm: written to 1e-9 m

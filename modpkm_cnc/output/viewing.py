@@ -34,6 +34,7 @@ from mcap.writer import Writer
 
 from modpkm_cnc.errors import ModpkmError
 from modpkm_cnc.output.mcap_file import ChunkBuilder, McapWriter, add_messages
+from modpkm_cnc.output.text import Template
 
 JOINT_STATES_TOPIC = "/joint_states"
 TOOL_POSE_TOPIC = "/tool_pose"
@@ -69,54 +70,34 @@ def _stamps(t: np.ndarray) -> np.ndarray:
 
 
 def _literal(value: str) -> str:
-    """``value`` as a JSON string literal inside a %-template."""
-    return json.dumps(value).replace("%", "%%")
-
-
-# Measured values (positions, velocities, accelerations, quaternions, path points) are written with
-# 9 significant digits: relative 5e-9 (10 nm on a metre), far below what a plot or a 3D panel shows,
-# and about a third of the time and two thirds of the text of the shortest round-trip repr (which was
-# an eighth of a whole post on long-line programs).
-NUMBER = "%.9g"
-
-
-def _fields(keys: str) -> str:
-    return ", ".join(f'"{k}": {NUMBER}' for k in keys)
+    """``value`` as a JSON string literal inside a :class:`~modpkm_cnc.output.text.Template` (braces
+    escaped, so that no name reads as a slot)."""
+    return json.dumps(value).replace("{", "\\u007b").replace("}", "\\u007d")
 
 
 # The messages are json.dumps of the documented dicts, byte for byte (default separators), but for
-# the measured numbers (NUMBER): written as %-templates so that a block of messages is one format
-# operation, not a json.dumps of nested dicts per message (tests/test_viewing.py keeps the dicts as
-# the reference).
-_STAMP = '{"timestamp": {"sec": %d, "nsec": %d}, '
-# /tool_pose and /tf after their stamp, around the position and orientation texts (f-strings: a
-# %-template costs more per %s than the whole f-string)
-_POSE_FRAME = f'"frame_id": {json.dumps(FRAME)}, "pose": {{"position": '
-_TF_FRAMES = (f'"parent_frame_id": {json.dumps(FRAME)}, "child_frame_id": {json.dumps(TOOL_FRAME)}, '
-              '"translation": ')
-_POINT = "{" + _fields("xyz") + "}"
-_QUATERNION = "{" + _fields("xyzw") + "}"
-_LOG = _STAMP + '"level": %d, "message": %s, "name": %s, "file": %s, "line": %d}'
+# the measured numbers (positions, velocities, accelerations, quaternions, path points), written in
+# fixed point to 1e-9 of their SI unit (nm on a metre; modpkm_cnc.output.text): far below what a plot
+# or a 3D panel shows. A block's messages are filled by one compiled pass over templates, not a
+# json.dumps of nested dicts per message (tests/test_viewing.py keeps the dicts as the reference);
+# formatting the numbers one by one was most of the cost of the view.
+_STAMP = '{"timestamp": {"sec": {i0}, "nsec": {i1}}, '
 
 
-def _format(template: str, rows: Sequence) -> list[str]:
-    """``template % row`` for each row of ``rows`` (n, conversions) in one operation; a template with
-    newlines gives that many texts per row (JSON text never has a raw newline)."""
-    if len(rows) == 0:
-        return []
-    flat = np.asarray(rows, dtype=float).ravel().tolist() if isinstance(rows, np.ndarray) else \
-        [v for row in rows for v in row]
-    return ((template + "\n") * len(rows) % tuple(flat)).split("\n")[:-1]
+def _fields(keys: str, first: int) -> str:
+    """A JSON object of ``keys`` whose values are the measured columns ``first`` ... in turn."""
+    return "{" + ", ".join(f'"{k}": {{f{first + i}}}' for i, k in enumerate(keys)) + "}"
 
 
-def _format_changes(template: str, rows: np.ndarray) -> list[str]:
-    """:func:`_format` of ``rows`` (n, conversions) with a row equal bit for bit to the one before it
-    formatted only once (a 3-axis machine's tool orientation never changes; formatting dominates)."""
-    bits = np.ascontiguousarray(rows, dtype=float).view(np.int64)
-    new = np.ones(len(rows), dtype=bool)
-    new[1:] = (bits[1:] != bits[:-1]).any(axis=1)
-    texts = _format(template, rows[new])
-    return texts if new.all() else [texts[i] for i in (np.cumsum(new) - 1).tolist()]
+# /tool_pose, then /tf, of one kept sample: columns sec, nsec, the tip (3, m), the quaternion (4)
+_POSES = Template(
+    f'{_STAMP}"frame_id": {json.dumps(FRAME)}, "pose": {{"position": {_fields("xyz", 2)}, '
+    f'"orientation": {_fields("xyzw", 5)}}}}}\n'
+    f'{_STAMP}"parent_frame_id": {json.dumps(FRAME)}, "child_frame_id": {json.dumps(TOOL_FRAME)}, '
+    f'"translation": {_fields("xyz", 2)}, "rotation": {_fields("xyzw", 5)}}}')
+_POINT = Template(_fields("xyz", 0))
+_LOG = ('{"timestamp": {"sec": %d, "nsec": %d}, "level": %d, "message": %s, "name": %s, "file": %s, '
+        '"line": %d}')
 
 
 def _seconds(ns: np.ndarray) -> tuple[list[int], list[int]]:
@@ -180,21 +161,21 @@ class ViewingChannels:
         self._channels: dict[str, int] = dict(channels)
         self._last_line = int(last_line)
         self._path: list[np.ndarray] = []
-        self._joints = _STAMP + '"joints": [' + ", ".join(
-            f'{{"name": {_literal(n)}, "position": {NUMBER}, "velocity": {NUMBER}, "acceleration": {NUMBER}}}'
-            for n in self.joint_names) + "]}"
+        # columns sec, nsec, then position, velocity, acceleration of each joint in turn (m, m/s, m/s²)
+        self._joints = Template(_STAMP + '"joints": [' + ", ".join(
+            f'{{"name": {_literal(n)}, "position": {{f{2 + 3 * j}}}, "velocity": {{f{3 + 3 * j}}}, '
+            f'"acceleration": {{f{4 + 3 * j}}}}}' for j, n in enumerate(self.joint_names)) + "]}")
 
     @property
     def channels(self) -> dict[str, int]:
         """Channel id by topic (to write more of the same job elsewhere, see ``channels``)."""
         return dict(self._channels)
 
-    def _add(self, topics: Sequence[str], ns: np.ndarray, texts: list[str], ticks: np.ndarray) -> None:
-        """Messages ``texts`` cycling through ``topics``, the i-th round at log time ``ns[i]`` and servo
+    def _add(self, topics: Sequence[str], ns: np.ndarray, data: list[bytes], ticks: np.ndarray) -> None:
+        """Messages ``data`` cycling through ``topics``, the i-th round at log time ``ns[i]`` and servo
         tick ``ticks[i]`` (the messages' sequence, modulo 2**32)."""
-        if not texts:
+        if not data:
             return
-        data = "\n".join(texts).encode().split(b"\n")  # one encoding for all
         seqs = np.repeat(np.asarray(ticks, dtype=np.int64) & 0xFFFFFFFF, len(topics)).tolist()
         add_messages(self.writer, [self._channels[topic] for topic in topics] * len(ns),
                      np.repeat(ns, len(topics)).tolist(), data, seqs)
@@ -214,26 +195,16 @@ class ViewingChannels:
         if keep.size == 0:
             return
         ns = _stamps(np.asarray(t)[keep])
-        # position, velocity, acceleration of each joint in turn (the order of the template)
+        stamps = np.column_stack(np.divmod(ns, 1_000_000_000))
         joints = np.stack([np.asarray(a)[keep] * _MM for a in (q, qd, qdd)], axis=-1).reshape(len(keep), -1)
-        sec, nsec = _seconds(ns)
-        texts = _format(self._joints, np.column_stack([sec, nsec, joints]))
-        self._add([JOINT_STATES_TOPIC], ns, texts, ticks)
+        self._add([JOINT_STATES_TOPIC], ns, self._joints.fill(np.column_stack([stamps, joints])), ticks)
+        if poses is None and self.machine is not None:
+            poses = self.machine.forward(np.asarray(q)[keep], check=False)
+        elif poses is not None:
+            poses = np.asarray(poses)[keep]
         if poses is not None:
-            self._poses(ns, np.asarray(poses)[keep], ticks)
-        elif self.machine is not None:
-            self._poses(ns, self.machine.forward(np.asarray(q)[keep], check=False), ticks)
-
-    def _poses(self, ns: np.ndarray, poses: np.ndarray, ticks: np.ndarray) -> None:
-        # the position and orientation texts are the same in both messages: formatted once
-        points = _format_changes(_POINT, tip_positions(poses, self.axes))
-        rotations = _format_changes(_QUATERNION, tool_quaternions(poses, self.axes))
-        texts: list[str] = []
-        for sec, nsec, xyz, rot in zip(*_seconds(ns), points, rotations, strict=True):
-            stamp = f'{{"timestamp": {{"sec": {sec}, "nsec": {nsec}}}, '
-            texts += (f'{stamp}{_POSE_FRAME}{xyz}, "orientation": {rot}}}}}',
-                      f'{stamp}{_TF_FRAMES}{xyz}, "rotation": {rot}}}')
-        self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, texts, ticks)
+            rows = [stamps, tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]
+            self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _POSES.fill(np.column_stack(rows)), ticks)
 
     def gcode_lines(self, t: np.ndarray, lines: np.ndarray) -> None:
         """Source line (n,) of each sample at ``t`` (n,) s: one ``gcode`` log message wherever the line
@@ -257,9 +228,9 @@ class ViewingChannels:
         text = self.source_lines[line - 1].strip() if 0 < line <= len(self.source_lines) else ""
         return text or f"line {line}"
 
-    def _log_text(self, sec: int, nsec: int, level: str, message: str, name: str, line: int) -> str:
-        return _LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
-                       json.dumps(self.program), int(line))
+    def _log_text(self, sec: int, nsec: int, level: str, message: str, name: str, line: int) -> bytes:
+        return (_LOG % (sec, nsec, LOG_LEVELS[level], json.dumps(message), json.dumps(name),
+                        json.dumps(self.program), int(line))).encode()
 
     def log(self, t: float, message: str, *, level: str = "info", name: str = "job", line: int = 0) -> None:
         """A job event at ``t`` (s) on ``/log``; ``level`` one of :data:`LOG_LEVELS`."""
@@ -298,8 +269,9 @@ class ViewingChannels:
         # the line's (nothing after it holds text of the program).
         head, points, tail = json.dumps({"deletions": [], "entities": [entity]}).rpartition('"points": ')
         xyz = tip_positions(poses, self.axes)
-        strip = ", ".join([_POINT] * len(xyz)) % tuple(xyz.ravel().tolist())
-        self._add([PATH_TOPIC], np.array([stamp]), [head + points + "[" + strip + "]" + tail[len("[]"):]],
+        strip = b", ".join(_POINT.fill(xyz))
+        self._add([PATH_TOPIC], np.array([stamp]),
+                  [(head + points + "[").encode() + strip + ("]" + tail[len("[]"):]).encode()],
                   self._tick([t]))
 
 

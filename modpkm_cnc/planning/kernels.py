@@ -195,11 +195,12 @@ def block_stats(dq, ddq, vlim, alim, prev_acc, dt: float):
 
 
 def warm() -> None:
-    """Load (or compile) the kernels the planner runs (these, the path's, the kinematics'): a process
-    about to fork planners does it once for all of them."""
+    """Load (or compile) the kernels the planner runs (these, the path's, the kinematics', the output
+    text's): a process about to fork planners does it once for all of them."""
     from modpkm_cnc.errors import ModpkmError
     from modpkm_cnc.interpreter.moves import Move
     from modpkm_cnc.kinematics import list_machines, load_machine
+    from modpkm_cnc.output.text import Template
     from modpkm_cnc.path import PathOptions, Run, build_path
 
     s = np.array([0.0, 1.0])
@@ -207,6 +208,7 @@ def warm() -> None:
     stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)
     worst_ratios(s, s, ones, ones, ones[0], ones[0])
     block_stats(ones, ones, ones[0], ones[0], None, 1.0)
+    Template("{i0} {f1}").fill(ones @ ones.T)
     moves = [Move(line=1, kind="feed", end=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), axes=frozenset("X"), feed=60.0)]
     for item in build_path(moves, axes=("X", "Y", "Z"), options=PathOptions()):
         if isinstance(item, Run):
