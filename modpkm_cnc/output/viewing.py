@@ -198,10 +198,10 @@ class ViewingChannels:
         stamps = np.column_stack(np.divmod(ns, 1_000_000_000))
         joints = np.stack([np.asarray(a)[keep] * _MM for a in (q, qd, qdd)], axis=-1).reshape(len(keep), -1)
         self._add([JOINT_STATES_TOPIC], ns, self._joints.fill(np.column_stack([stamps, joints])), ticks)
-        if poses is None and self.machine is not None:
-            poses = self.machine.forward(np.asarray(q)[keep], check=False)
-        elif poses is not None:
+        if poses is not None:
             poses = np.asarray(poses)[keep]
+        elif self.machine is not None:
+            poses = self.machine.forward(np.asarray(q)[keep], check=False)
         if poses is not None:
             rows = [stamps, tip_positions(poses, self.axes), tool_quaternions(poses, self.axes)]
             self._add([TOOL_POSE_TOPIC, TF_TOPIC], ns, _POSES.fill(np.column_stack(rows)), ticks)
