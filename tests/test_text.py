@@ -48,6 +48,11 @@ def test_rows_and_messages(rows):
         assert json.loads(got[2 * k])["v"] == [pytest.approx(a, abs=6e-10), pytest.approx(b, abs=6e-10)]
 
 
+def test_templates_without_slots():
+    assert Template('{"a": 1}\n[]').fill(np.zeros((2, 0))) == [b'{"a": 1}', b"[]"] * 2
+    assert Template("{x1} {f} {{f0}}").fill(np.array([[0.25]])) == [b"{x1} {f} {0.25}"]
+
+
 def test_bad_values_are_refused():
     template = Template("[{f0}, {f1}]")
     assert template.fill(np.zeros((0, 2))) == []
@@ -66,8 +71,9 @@ def test_a_joint_name_with_braces_stays_a_name():
     builder = ChunkBuilder()
     channels = {topic: k for k, topic in enumerate(("/joint_states", "/tool_pose", "/tf", "/tool_path",
                                                     "/log"), start=1)}
-    view = ViewingChannels(builder, ["{f0}", 'q"}'], 1000.0, channels=channels)
-    view.write(np.zeros(1), np.ones((1, 2)), np.zeros((1, 2)), np.zeros((1, 2)))
+    names = ["{f0}", 'q"}', "a{b}", "é"]
+    view = ViewingChannels(builder, names, 1000.0, channels=channels)
+    view.write(np.zeros(1), np.ones((1, 4)), np.zeros((1, 4)), np.zeros((1, 4)))
     builder.close()
     (chunk,) = builder.take()
     import zstandard
@@ -75,5 +81,7 @@ def test_a_joint_name_with_braces_stays_a_name():
     data = zstandard.ZstdDecompressor().decompress(chunk.record[chunk.record.index(b"\x28\xb5\x2f\xfd"):])
     text = data[data.index(b'{"timestamp"'):]
     msg = json.loads(text)
-    assert [j["name"] for j in msg["joints"]] == ["{f0}", 'q"}']
-    assert [j["position"] for j in msg["joints"]] == [0.001, 0.001]
+    assert [j["name"] for j in msg["joints"]] == names
+    assert [j["position"] for j in msg["joints"]] == [0.001] * 4
+    for name in names[1:]:  # only a brace that would start a slot is escaped
+        assert json.dumps(name).encode() in text

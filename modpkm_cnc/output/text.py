@@ -38,7 +38,7 @@ def fixed(v: float) -> str:
 class Template:
     """Messages of one row: literal text with slots ``{iK}`` (column K as an integer) and ``{fK}``
     (column K as a measured value, see the module docstring), messages separated by a newline (JSON
-    text never holds a raw one). Literal braces need no escaping."""
+    text never holds a raw one). Other braces are literal text."""
 
     def __init__(self, text: str) -> None:
         literals, kinds, columns = [], [], []
@@ -56,19 +56,22 @@ class Template:
         kinds.append(_END)  # the last message ends with the row
         columns.append(0)
         self.messages = kinds.count(_END)
-        self.columns = max(columns) + 1 if columns else 0
+        used = [c for c, k in zip(columns, kinds, strict=True) if k != _END]
+        self.columns = max(used) + 1 if used else 0
         self._measured = sorted({c for c, k in zip(columns, kinds, strict=True) if k == _FIXED})
         self._integers = sorted({c for c, k in zip(columns, kinds, strict=True) if k == _INT})
         self._literals = np.frombuffer(b"".join(literals), dtype=np.uint8)
         self._ends = np.cumsum([len(x) for x in literals]).astype(np.int64)
         self._kinds = np.array(kinds, dtype=np.int64)
         self._cols = np.array(columns, dtype=np.int64)
-        # a number takes at most 1 + 10 + 1 + 9 (fixed, below LIMIT) or 20 (an int64) bytes
+        # a number takes at most 1 + 7 + 1 + 9 (fixed, below LIMIT) or 1 + 16 (an integer below 2**53)
+        # bytes
         self._row_bound = len(self._literals) + 21 * int(np.sum(self._kinds != _END))
 
     def fill(self, values: np.ndarray) -> list[bytes]:
         """The messages of every row of ``values`` (rows, columns) in row order (``messages`` per row).
-        Integer columns must hold integers below 2**53, measured ones finite values below :data:`LIMIT`."""
+        Integer columns must hold integers below 2**53, measured ones finite values below :data:`LIMIT`
+        (a ValueError otherwise: JSON has no NaN, and nothing is written rounded away)."""
         values = np.ascontiguousarray(values, dtype=float)
         if values.ndim != 2 or values.shape[1] < self.columns:
             raise ValueError(f"values of shape {values.shape}: expected (rows, >= {self.columns})")

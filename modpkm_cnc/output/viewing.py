@@ -23,6 +23,7 @@ import base64
 import functools
 import json
 import os
+import re
 import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -70,9 +71,9 @@ def _stamps(t: np.ndarray) -> np.ndarray:
 
 
 def _literal(value: str) -> str:
-    """``value`` as a JSON string literal inside a :class:`~modpkm_cnc.output.text.Template` (braces
-    escaped, so that no name reads as a slot)."""
-    return json.dumps(value).replace("{", "\\u007b").replace("}", "\\u007d")
+    """``value`` as a JSON string literal inside a :class:`~modpkm_cnc.output.text.Template`: a brace
+    that would start a slot is escaped (the same string to a JSON reader)."""
+    return re.sub(r"\{(?=[if]\d+\})", r"\\u007b", json.dumps(value))
 
 
 # The messages are json.dumps of the documented dicts, byte for byte (default separators), but for
