@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from jsonref import fixed as reference_fixed
+from jsonref import fixed
 
-from modpkm_cnc.output.text import LIMIT, Template, fixed
+from modpkm_cnc.output.text import LIMIT, Template
 
 finite = st.floats(min_value=-LIMIT / 2, max_value=LIMIT / 2, allow_nan=False, allow_infinity=False)
 
@@ -19,7 +19,7 @@ finite = st.floats(min_value=-LIMIT / 2, max_value=LIMIT / 2, allow_nan=False, a
 @given(values=st.lists(finite, min_size=1, max_size=40))
 def test_fixed_point_numbers(values):
     got = [m.decode() for m in Template("{f0}").fill(np.array(values)[:, None])]
-    assert got == [fixed(v) for v in values] == [reference_fixed(v) for v in values]
+    assert got == [fixed(v) for v in values]
     for text, v in zip(got, values, strict=True):
         assert float(text) == round(v * 1e9) / 1e9  # the shortest decimal of the rounded value
         assert "e" not in text and "." in text and (text.endswith(".0") or not text.endswith("0"))

@@ -27,14 +27,6 @@ _INT, _FIXED, _END = 0, 1, 2
 _SLOT = re.compile(r"\{([if])(\d+)\}|\n")
 
 
-def fixed(v: float) -> str:
-    """``v`` as the template writes a measured value (the straightforward reference of the kernel)."""
-    n = round(float(v) * 1e9)
-    sign, n = ("-", -n) if n < 0 else ("", n)
-    whole, frac = divmod(n, 10**9)
-    return f"{sign}{whole}.{(f'{frac:09d}'.rstrip('0') or '0')}"
-
-
 class Template:
     """Messages of one row: literal text with slots ``{iK}`` (column K as an integer) and ``{fK}``
     (column K as a measured value, see the module docstring), messages separated by a newline (JSON
@@ -56,17 +48,16 @@ class Template:
         kinds.append(_END)  # the last message ends with the row
         columns.append(0)
         self.messages = kinds.count(_END)
-        used = [c for c, k in zip(columns, kinds, strict=True) if k != _END]
-        self.columns = max(used) + 1 if used else 0
-        self._measured = sorted({c for c, k in zip(columns, kinds, strict=True) if k == _FIXED})
-        self._integers = sorted({c for c, k in zip(columns, kinds, strict=True) if k == _INT})
         self._literals = np.frombuffer(b"".join(literals), dtype=np.uint8)
         self._ends = np.cumsum([len(x) for x in literals]).astype(np.int64)
         self._kinds = np.array(kinds, dtype=np.int64)
         self._cols = np.array(columns, dtype=np.int64)
-        # a number takes at most 1 + 7 + 1 + 9 (fixed, below LIMIT) or 1 + 16 (an integer below 2**53)
-        # bytes
-        self._row_bound = len(self._literals) + 21 * int(np.sum(self._kinds != _END))
+        slots = self._kinds != _END
+        self.columns = int(self._cols[slots].max()) + 1 if slots.any() else 0
+        self._measured = np.unique(self._cols[self._kinds == _FIXED])
+        self._integers = np.unique(self._cols[self._kinds == _INT])
+        # a number takes at most 1 + 7 + 1 + 9 bytes (fixed, below LIMIT) or 1 + 16 (an integer below 2**53)
+        self._row_bound = len(self._literals) + 21 * int(slots.sum())
 
     def fill(self, values: np.ndarray) -> list[bytes]:
         """The messages of every row of ``values`` (rows, columns) in row order (``messages`` per row).
