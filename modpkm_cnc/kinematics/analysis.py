@@ -15,7 +15,7 @@ import numpy as np
 
 from modpkm_cnc.errors import ConditioningError, KinematicsError, StrokeError
 
-from . import model
+from . import kernels, model
 from .legs import det, dot
 
 
@@ -32,7 +32,8 @@ class Conditioning:
 
 
 def conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, at: str = "pivot") -> Conditioning:
-    """Indices at P (``at="pivot"``, the mechanism's own) or at the tool tip (``at="tip"``)."""
+    """Indices at P (``at="pivot"``, the mechanism's own) or at the tool tip (``at="tip"``), by LAPACK
+    (the reference of :func:`pivot_conditioning`)."""
     a_mat, b_mat = model.matrices(geom, piv, q)
     a_norm = model.normalised_rows(geom, a_mat)
     parallel = np.abs(det(a_norm))
@@ -44,7 +45,30 @@ def conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, at: str 
     elif at != "pivot":
         raise ValueError(f"at must be 'pivot' or 'tip', not {at!r}")
     jac[:, geom.rotation_axes] *= geom.lever_arm
-    psi = np.linalg.svd(jac, compute_uv=False)
+    return _indices(geom, piv, q, np.linalg.svd(jac, compute_uv=False), parallel)
+
+
+def pivot_conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray) -> Conditioning:
+    """:func:`conditioning` at P with compiled singular values (:func:`.kernels.pivot_indices`, about 3×
+    faster): the dense checks of the planner. The same values to rounding."""
+    a_mat, b_mat = model.matrices(geom, piv, q)
+    psi, parallel, serial = kernels.pivot_indices(a_mat, np.diagonal(b_mat, axis1=1, axis2=2),
+                                                  geom.layout.row_scale, geom.layout.axis_scale)
+    if serial.any():  # a leg exactly perpendicular to its rail: B is singular, leave it to LAPACK
+        exact = conditioning(geom, model.Pivot(*(_rows(f, serial) for f in piv)), q[serial])
+        psi[serial], parallel[serial] = exact.psi, exact.parallel_margin
+    return _indices(geom, piv, q, psi, parallel)
+
+
+def _rows(jet, rows: np.ndarray):
+    return None if jet is None else type(jet)(*(None if v is None else v[rows] for v in jet))
+
+
+def _indices(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, psi: np.ndarray,
+             parallel: np.ndarray) -> Conditioning:
+    """The Conditioning of singular values ``psi`` (N, n) largest first and parallel margins (N,): a
+    parallel singularity gets psi = inf and psi_min = 0."""
+    singular = ~(parallel > 1e-13)
     psi[singular] = np.inf
     psi[singular, -1] = 0.0
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -10,6 +10,7 @@ the caller: the discriminants come back with the joints.
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
@@ -123,16 +124,106 @@ def inverse_jet(geom, poses: np.ndarray, d1: np.ndarray, d2: np.ndarray):
     path derivatives (N, naxes) on ``geom`` (a :class:`~modpkm_cnc.kinematics.model.Geometry`)."""
     x = np.empty((3, *poses.shape))
     x[0], x[1], x[2] = poses, d1, d2
-    lay = geom.layout
-    f8, i8 = np.float64, np.int64
-
-    def arr(a, dtype=f8):
-        return np.require(a, dtype, ("C", "W"))
-
-    q, disc = compiled(_inverse_jet)(
-        x, geom.axis("B") if lay.has_beta else -1, geom.axis("A") if lay.has_gamma else -1, bool(lay.has_z),
-        bool(geom.rotation), float(geom.tool_length), arr(lay.plane_offset[:, 0]), int(geom.serial_joint),
-        arr(geom.serial_direction), arr(geom.attachment), arr(geom.origin), arr(geom.direction),
-        arr(geom.length), arr(geom.sigma), arr(geom.leg_joint, i8), arr(lay.puu, i8), arr(lay.rotated),
-        len(geom.joint_names))
+    q, disc = compiled(_inverse_jet)(x, *_geometry_args(geom))
     return q[0], q[1], q[2], disc
+
+
+_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _geometry_args(geom) -> tuple:
+    """The kernel's arguments after the poses, made once per geometry: building them (typed, contiguous)
+    cost ~11 µs a call, as much as 100 poses of the kernel."""
+    args = _ARGS.get(geom)
+    if args is None:
+        lay = geom.layout
+        f8, i8 = np.float64, np.int64
+
+        def arr(a, dtype=f8):
+            return np.require(a, dtype, ("C", "W"))
+
+        args = _ARGS[geom] = (
+            geom.axis("B") if lay.has_beta else -1, geom.axis("A") if lay.has_gamma else -1,
+            bool(lay.has_z), bool(geom.rotation), float(geom.tool_length), arr(lay.plane_offset[:, 0]),
+            int(geom.serial_joint), arr(geom.serial_direction), arr(geom.attachment), arr(geom.origin),
+            arr(geom.direction), arr(geom.length), arr(geom.sigma), arr(geom.leg_joint, i8),
+            arr(lay.puu, i8), arr(lay.rotated), len(geom.joint_names))
+    return args
+
+
+def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragma: no cover (compiled)
+    """psi (N, n) largest first and |det A| over the row scales (N,) of A (N, n, n) and B = diag(bd)
+    (N, n), from the singular values of M = J'⁻¹ = B⁻¹·A·S⁻¹ (J' = S·J, S = diag(col_scale)): no solve,
+    and one-sided Jacobi is accurate to the last bits of every singular value. ``serial`` (N,) is set
+    where some bd is 0 (J' has a zero column, M does not exist): the caller computes those its own way.
+    """
+    n, dim = a.shape[0], a.shape[1]
+    u = np.empty((dim, dim))
+    sig = np.empty(dim)
+    for i in range(n):
+        scale = 1.0
+        zero = False
+        for k in range(dim):
+            if bd[i, k] == 0.0:
+                zero = True
+            scale *= abs(bd[i, k]) / row_scale[k]
+        serial[i] = zero
+        if zero:
+            continue
+        for k in range(dim):
+            for c in range(dim):
+                u[k, c] = a[i, k, c] / bd[i, k] / col_scale[c]
+            scale *= col_scale[k]
+        for _sweep in range(60):
+            rotated = False
+            for p in range(dim - 1):
+                for r in range(p + 1, dim):
+                    alpha = beta = gamma = 0.0
+                    for k in range(dim):
+                        alpha += u[k, p] * u[k, p]
+                        beta += u[k, r] * u[k, r]
+                        gamma += u[k, p] * u[k, r]
+                    if gamma == 0.0 or abs(gamma) <= 1e-16 * math.sqrt(alpha * beta):
+                        continue
+                    rotated = True
+                    zeta = (beta - alpha) / (2.0 * gamma)
+                    t = math.copysign(1.0, zeta) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                    cos = 1.0 / math.sqrt(1.0 + t * t)
+                    sin = cos * t
+                    for k in range(dim):
+                        up, ur = u[k, p], u[k, r]
+                        u[k, p] = cos * up - sin * ur
+                        u[k, r] = sin * up + cos * ur
+            if not rotated:
+                break
+        for c in range(dim):
+            total = 0.0
+            for k in range(dim):
+                total += u[k, c] * u[k, c]
+            sig[c] = math.sqrt(total)
+        for c in range(1, dim):  # ascending: psi = 1/sigma comes out largest first
+            v = sig[c]
+            k = c - 1
+            while k >= 0 and sig[k] > v:
+                sig[k + 1] = sig[k]
+                k -= 1
+            sig[k + 1] = v
+        det = scale
+        for c in range(dim):
+            det *= sig[c]
+            psi[i, c] = 1.0 / sig[c] if sig[c] > 0.0 else math.inf
+        parallel[i] = det
+
+
+def pivot_indices(a_mat: np.ndarray, b_diag: np.ndarray, row_scale: np.ndarray,
+                  col_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(psi (N, n) largest first, parallel margin |det A|/prod(row_scale) (N,), serially singular (N,)
+    bool) of the paper's A (N, n, n) and diagonal B (N, n) at P, rotation rows of J scaled by
+    ``col_scale``; rows where ``serial`` is set are left for the caller."""
+    n, dim = a_mat.shape[:2]
+    psi, parallel, serial = np.empty((n, dim)), np.empty(n), np.empty(n, dtype=np.bool_)
+    f8 = np.float64
+    compiled(_pivot_indices)(np.require(a_mat, f8, "C"), np.require(b_diag, f8, "C"),
+                             np.require(row_scale, f8, "C"), np.require(col_scale, f8, "C"),
+                             psi, parallel, serial)
+    return psi, parallel, serial

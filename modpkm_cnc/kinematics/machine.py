@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -140,9 +141,12 @@ class Machine:
     def check(self, poses: Any) -> Conditioning:
         """Raise the first violation over the batch (lowest pose index): reach, stroke, psi/kappa bounds,
         serial and parallel margins. Returns the conditioning at P of the poses, all within bounds."""
+        return self._check(poses, analysis.pivot_conditioning)
+
+    def _check(self, poses: Any, conditioning: Callable[..., Conditioning]) -> Conditioning:
         x = _as_2d(poses, len(self.axes), "poses")
         q, piv = model.inverse(self.geometry, x)
-        cond = analysis.conditioning(self.geometry, piv, q.value)
+        cond = conditioning(self.geometry, piv, q.value)
         self._raise(analysis.first_error(
             analysis.stroke_violation(self.joint_names, self.stroke, q.value),
             analysis.conditioning_violation(cond, self.psi_bounds, self.kappa_max, self.serial_margin_min,
@@ -464,7 +468,8 @@ class _Reader:
         """Reach, stroke and conditioning over a grid of the declared box (corners included)."""
         poses = analysis.grid(machine.workspace_lo, machine.workspace_hi, GRID_POINTS)
         try:
-            machine.check(poses)
+            # by LAPACK: loading a machine (also in the service's web process) needs no compiler
+            machine._check(poses, analysis.conditioning)
         except KinematicsError as exc:
             pose = ", ".join(f"{a}={v:g}" for a, v in zip(machine.axes, poses[exc.index], strict=True))
             detail = str(exc).split(": ", 1)[-1]

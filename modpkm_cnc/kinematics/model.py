@@ -83,13 +83,15 @@ class Geometry:
         return Layout(has_z="Z" in self.axes, has_beta="B" in self.axes, has_gamma="A" in self.axes,
                       angle_columns=angles, rotated=np.vstack([_Z, self.attachment[puu]]), puu=puu,
                       ppa=np.flatnonzero(~self.leg_puu), row_scale=scale,
+                      axis_scale=np.where([a in "AB" for a in self.axes], self.lever_arm, 1.0),
                       plane_offset=np.array([[self.plane_z], [0.0], [0.0]]))
 
 
 class Layout(NamedTuple):
     """Per-geometry constants of :func:`pivot` and :func:`forward`: which pose columns exist, the body
     vectors to rotate (tool axis z, then the PUU attachments c_k), the PUU and PPa leg indices, the row
-    scale of :func:`normalised_rows` and the plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
+    scale of :func:`normalised_rows`, the axis scale that makes J's angle rows dimensionless (h on A and
+    B, 1 on X Y Z) and the plane offset per order (value, d/ds, d²/ds²), (3, 1) mm."""
 
     has_z: bool
     has_beta: bool
@@ -99,6 +101,7 @@ class Layout(NamedTuple):
     puu: np.ndarray
     ppa: np.ndarray
     row_scale: np.ndarray
+    axis_scale: np.ndarray
     plane_offset: np.ndarray
 
 

@@ -220,3 +220,4 @@ def warm() -> None:
         return  # no catalog here: the planners load the kinematics kernel themselves
     home = np.asarray(machine.geometry.home, dtype=float)[None]
     machine.inverse_derivatives(home, 0 * home, 0 * home, check=False)
+    machine.check(home)
