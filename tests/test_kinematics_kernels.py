@@ -77,15 +77,50 @@ def test_compiled_conditioning_is_lapacks(name):
 
 def test_compiled_conditioning_at_the_singular_loci():
     """biglide2: at (0, L) both links lie along y, so A is singular and link 1 is perpendicular to its
-    rail (B has an exact 0: the compiled path hands that pose to LAPACK); near (a, a), a = L/sqrt(2),
-    the links are almost collinear (kappa ~ 1e3)."""
+    rail; at (100, L) only link 1 is (B has an exact 0 in both: the compiled path hands those poses to
+    LAPACK, and at (100, L) its psi are what comes back); near (a, a), a = L/sqrt(2), the links are
+    almost collinear (kappa ~ 1e3)."""
     m = load_machine("biglide2")
     a = 450 / np.sqrt(2)
-    x = np.array([[0.0, 450.0], [a, a], [a * 0.999, a * 0.999], [0.0, 450.0 * (1 - 1e-10)], [0.0, 0.0]])
+    x = np.array([[0.0, 450.0], [a, a], [a * 0.999, a * 0.999], [0.0, 450.0 * (1 - 1e-10)], [0.0, 0.0],
+                  [100.0, 450.0], [-120.0, -450.0]])
     ours, ref = _both(m, x)
     assert ref.psi[0, 0] == np.inf and ref.psi[0, -1] == 0.0  # what a singular pose reports
     assert ref.kappa[2] > 100 and ref.psi[3, -1] < 1e-4
+    assert np.isfinite(ref.psi[5, 0]) and ref.psi[5, 0] > 1 and ref.psi[5, -1] == 0.0  # serial only
     _same_conditioning(ours, ref, 1e-9)
+
+
+def _sweeps(m, x):
+    q, piv = model.inverse(m.geometry, x)
+    a_mat, b_mat = model.matrices(m.geometry, piv, q.value)
+    return pivot_indices(a_mat, np.diagonal(b_mat, axis1=1, axis2=2), m.geometry.layout.row_scale,
+                         m.geometry.layout.axis_scale)[3]
+
+
+@pytest.mark.parametrize("name", list_machines())
+def test_compiled_conditioning_converges_in_a_few_sweeps(name):
+    """Jacobi stops once every column pair is orthogonal to rounding: with a test tighter than that,
+    about 8 % of the poses ran all 60 sweeps (20× the cost; on biglide3 and 5, a whole plunge along Z)."""
+    m = load_machine(name)
+    lo, hi = np.asarray(m.workspace_lo, float), np.asarray(m.workspace_hi, float)
+    x = np.random.default_rng(8).uniform(lo, hi, (20000, lo.size))
+    assert _sweeps(m, x).max() <= 8
+
+
+def test_compiled_conditioning_converges_on_the_plunges_that_did_not():
+    plunges = {"biglide3": [120.76048279, -130.18887354, np.nan],
+               "biglide5": [33.45095153, -70.35082029, np.nan, -1.81153732, -19.24533191],
+               "biglide2": [46.0, -47.0]}
+    for name, pose in plunges.items():
+        m = load_machine(name)
+        x = np.tile(pose, (50, 1))
+        if "Z" in m.axes:
+            k = m.axes.index("Z")
+            x[:, k] = np.linspace(m.workspace_lo[k], m.workspace_hi[k], 50)
+        assert _sweeps(m, x).max() <= 8, name
+        ours, ref = _both(m, x)
+        _same_conditioning(ours, ref, 1e-12)
 
 
 def test_compiled_singular_values_of_random_matrices():
@@ -100,13 +135,13 @@ def test_compiled_singular_values_of_random_matrices():
         a = u @ (sigma[..., None] * v)
         bd = rng.uniform(0.5, 3.0, (300, dim)) * rng.choice([-1, 1], (300, dim))
         rows, cols = rng.uniform(0.5, 2, dim), rng.uniform(0.5, 2, dim)
-        psi, parallel, serial = pivot_indices(a, bd, rows, cols)
+        psi, parallel, serial, sweeps = pivot_indices(a, bd, rows, cols)
         mats = a / bd[..., None] / cols
         sv = np.linalg.svd(mats, compute_uv=False)
         assert not serial.any()
         assert np.all(np.abs(1.0 / psi[:, ::-1] - sv) <= 1e-13 * sv[:, :1])
         det = np.abs(np.linalg.det(a)) / np.prod(rows)  # both to about eps·kappa, relative
         assert np.all(np.abs(parallel - det) <= 1e-14 * (sv[:, 0] / sv[:, -1]) * det)
-        assert np.all(np.diff(psi, axis=1) <= 0)
+        assert np.all(np.diff(psi, axis=1) <= 0) and sweeps.max() <= 12
     bd[0, 1] = 0.0
     assert pivot_indices(a, bd, rows, cols)[2].tolist() == [True] + [False] * 299

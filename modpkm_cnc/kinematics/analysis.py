@@ -52,7 +52,7 @@ def pivot_conditioning(geom: model.Geometry, piv: model.Pivot, q: np.ndarray) ->
     """:func:`conditioning` at P with compiled singular values (:func:`.kernels.pivot_indices`, about 3×
     faster): the dense checks of the planner. The same values to rounding."""
     a_mat, b_mat = model.matrices(geom, piv, q)
-    psi, parallel, serial = kernels.pivot_indices(a_mat, np.diagonal(b_mat, axis1=1, axis2=2),
+    psi, parallel, serial, _ = kernels.pivot_indices(a_mat, np.diagonal(b_mat, axis1=1, axis2=2),
                                                   geom.layout.row_scale, geom.layout.axis_scale)
     if serial.any():  # a leg exactly perpendicular to its rail: B is singular, leave it to LAPACK
         exact = conditioning(geom, model.Pivot(*(_rows(f, serial) for f in piv)), q[serial])

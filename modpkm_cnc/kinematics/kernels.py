@@ -151,15 +151,18 @@ def _geometry_args(geom) -> tuple:
     return args
 
 
-def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragma: no cover (compiled)
+def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial,
+                   sweeps):  # pragma: no cover (compiled)
     """psi (N, n) largest first and |det A| over the row scales (N,) of A (N, n, n) and B = diag(bd)
-    (N, n), from the singular values of M = J'⁻¹ = B⁻¹·A·S⁻¹ (J' = S·J, S = diag(col_scale)): no solve,
-    and one-sided Jacobi is accurate to the last bits of every singular value. ``serial`` (N,) is set
-    where some bd is 0 (J' has a zero column, M does not exist): the caller computes those its own way.
+    (N, n), from the singular values of M = J'⁻¹ = B⁻¹·A·S⁻¹ (J' = S·J, S = diag(col_scale)): no solve.
+    One-sided Jacobi (Hestenes) rotates column pairs of M until all are orthogonal to rounding; ``sweeps``
+    (N,) counts the passes over the pairs. ``serial`` (N,) is set where some bd is 0 (J' has a zero
+    column, M does not exist): the caller computes those its own way.
     """
     n, dim = a.shape[0], a.shape[1]
     u = np.empty((dim, dim))
     sig = np.empty(dim)
+    tol = dim * 2.220446049250313e-16
     for i in range(n):
         scale = 1.0
         zero = False
@@ -168,6 +171,7 @@ def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragm
                 zero = True
             scale *= abs(bd[i, k]) / row_scale[k]
         serial[i] = zero
+        sweeps[i] = 0
         if zero:
             continue
         for k in range(dim):
@@ -175,6 +179,7 @@ def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragm
                 u[k, c] = a[i, k, c] / bd[i, k] / col_scale[c]
             scale *= col_scale[k]
         for _sweep in range(60):
+            sweeps[i] += 1
             rotated = False
             for p in range(dim - 1):
                 for r in range(p + 1, dim):
@@ -183,7 +188,8 @@ def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragm
                         alpha += u[k, p] * u[k, p]
                         beta += u[k, r] * u[k, r]
                         gamma += u[k, p] * u[k, r]
-                    if gamma == 0.0 or abs(gamma) <= 1e-16 * math.sqrt(alpha * beta):
+                    # orthogonal to rounding: a tighter test than n·eps can fail forever on rounding alone
+                    if abs(gamma) <= tol * math.sqrt(alpha * beta):
                         continue
                     rotated = True
                     zeta = (beta - alpha) / (2.0 * gamma)
@@ -216,14 +222,15 @@ def _pivot_indices(a, bd, row_scale, col_scale, psi, parallel, serial):  # pragm
 
 
 def pivot_indices(a_mat: np.ndarray, b_diag: np.ndarray, row_scale: np.ndarray,
-                  col_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  col_scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(psi (N, n) largest first, parallel margin |det A|/prod(row_scale) (N,), serially singular (N,)
-    bool) of the paper's A (N, n, n) and diagonal B (N, n) at P, rotation rows of J scaled by
-    ``col_scale``; rows where ``serial`` is set are left for the caller."""
+    bool, Jacobi sweeps (N,)) of the paper's A (N, n, n) and diagonal B (N, n) at P, rotation rows of J
+    scaled by ``col_scale``; rows where ``serial`` is set are left for the caller."""
     n, dim = a_mat.shape[:2]
     psi, parallel, serial = np.empty((n, dim)), np.empty(n), np.empty(n, dtype=np.bool_)
+    sweeps = np.empty(n, dtype=np.int64)
     f8 = np.float64
     compiled(_pivot_indices)(np.require(a_mat, f8, "C"), np.require(b_diag, f8, "C"),
                              np.require(row_scale, f8, "C"), np.require(col_scale, f8, "C"),
-                             psi, parallel, serial)
-    return psi, parallel, serial
+                             psi, parallel, serial, sweeps)
+    return psi, parallel, serial, sweeps

@@ -199,7 +199,7 @@ def warm() -> None:
     text's): a process about to fork planners does it once for all of them."""
     from modpkm_cnc.errors import ModpkmError
     from modpkm_cnc.interpreter.moves import Move
-    from modpkm_cnc.kinematics import list_machines, load_machine
+    from modpkm_cnc.kinematics import analysis, list_machines, load_machine, model
     from modpkm_cnc.output.text import Template
     from modpkm_cnc.path import PathOptions, Run, build_path
 
@@ -220,4 +220,5 @@ def warm() -> None:
         return  # no catalog here: the planners load the kinematics kernel themselves
     home = np.asarray(machine.geometry.home, dtype=float)[None]
     machine.inverse_derivatives(home, 0 * home, 0 * home, check=False)
-    machine.check(home)
+    q, piv = model.inverse(machine.geometry, home)
+    analysis.pivot_conditioning(machine.geometry, piv, q.value)  # no bounds: nothing to raise here
