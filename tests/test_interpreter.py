@@ -458,3 +458,23 @@ def test_position_and_tool_parameters_follow_the_state() -> None:
 def test_m6_re_reads_the_position_like_rs274(program: str, z: float) -> None:
     m = motions(program, tool_table={1: (0.0, 0.0, 10.0)})
     assert m[-1].end[2] == z and m[-1].tool_offset == (0, 0, 10)
+
+
+def test_a_utf8_byte_order_mark_is_skipped_and_lines_stay_right(tmp_path):
+    """Windows editors start files with EF BB BF; positions are byte offsets (loops and calls seek back
+    to them), so the mark reads as blanks and a loop after it still works."""
+    body = ("G21 G90\r\no100 sub\r\nG1 X#1 F100\r\no100 endsub\r\n#2 = 0\r\no101 while [#2 LT 2]\r\n"
+            "o100 call [#2 + 1]\r\n#2 = [#2 + 1]\r\no101 endwhile\r\nG1 Q5\r\nM2\r\n")
+    path = tmp_path / "bom.ngc"
+    path.write_bytes(b"\xef\xbb\xbf" + body.encode())
+    with pytest.raises(GCodeError) as err:
+        list(interpret(path))
+    assert err.value.line == 10
+    path.write_bytes(b"\xef\xbb\xbf" + body.replace("G1 Q5\r\n", "").encode())
+    assert [m.end[0] for m in interpret(path) if m.kind == "feed"] == [1.0, 2.0]
+
+
+def test_a_non_ascii_character_is_named_as_such():
+    with pytest.raises(GCodeError, match=r"2:6: Bad character used: a non-ASCII byte") as err:
+        run("G21 G90\nG0 X1\u00a0Y2\nM2\n")
+    assert "non-breaking space" in str(err.value)

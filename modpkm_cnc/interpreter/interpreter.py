@@ -190,7 +190,10 @@ class _Source:
         return line
 
     def _fill(self) -> bool:
+        at_start = self._f.tell() == 0
         data = self._f.read(self.CHUNK)
+        if at_start and data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark: blanks, offsets kept
+            data = b"   " + data[3:]
         if not data:
             if not self._tail:
                 return False

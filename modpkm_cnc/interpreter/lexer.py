@@ -211,6 +211,9 @@ def _parse_slow(norm: str, comments: tuple[str, ...], params: ParameterSource) -
         if c == "o":
             raise ParseError(i, "O word is only allowed at the start of a line")
         if c not in WORD_LETTERS:
+            if not c.isascii():  # lines are Latin-1 decoded, lowercased bytes: their letter means nothing
+                raise ParseError(i, "Bad character used: a non-ASCII byte (G-code is ASCII; a UTF-8 "
+                                    "character such as a non-breaking space or a typographic quote?)")
             if c.isalpha():
                 raise ParseError(i, f"Unknown word starting with {c}")
             raise ParseError(i, f"Bad character used: {c!r}")

@@ -16,7 +16,7 @@ import contextlib
 import io
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,7 +24,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import ModpkmError
-from modpkm_cnc.output.mcap_writer import file_mode
+from modpkm_cnc.output.mcap_writer import output_target
 from modpkm_cnc.output.verify import PathMap, Recording, load, rebuild_runs, tool_poses
 
 JOINT_LETTERS = ("X", "Y", "Z", "A", "B", "C")
@@ -32,22 +32,23 @@ _CHECK_AT = (0.25, 0.5, 0.75)  # fractions of a joint-space segment checked by f
 
 
 @contextlib.contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[io.IOBase]:
-    """A file object writing to a temporary file that replaces ``path`` only if the block succeeds."""
-    target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
+def atomic_write(path: str | os.PathLike, mode: str = "w",
+                 inputs: Sequence[str | os.PathLike] = ()) -> Iterator[io.IOBase]:
+    """A file object writing to a temporary file that replaces ``path`` only if the block succeeds
+    (placed and refused as :func:`~modpkm_cnc.output.mcap_writer.output_target` says)."""
+    target, file_mode = output_target(path, inputs)
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=folder)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     except OSError as exc:
-        raise ModpkmError(f"{target}: cannot write here: {exc.strerror or exc}") from exc
-    os.chmod(fd, file_mode())  # as open() would make it, not mkstemp's 0600
+        raise ModpkmError(f"{path}: cannot write here: {exc.strerror or exc}") from exc
+    os.chmod(fd, file_mode)  # mkstemp makes 0600
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": "\n"})) as f:
             yield f
         os.replace(tmp, target)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise ModpkmError(f"{target}: cannot write: {exc.strerror or exc}") from exc
+        raise ModpkmError(f"{path}: cannot write: {exc.strerror or exc}") from exc
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -191,6 +192,9 @@ def write_gcode(rec: Recording, path: str | os.PathLike, tolerance: float | None
 def export(path: str | os.PathLike, *, csv: str | os.PathLike | None = None,
            gcode: str | os.PathLike | None = None, tolerance: float | None = None) -> JointProgram | None:
     """Read a posted file and write the requested exports; returns the joint program if written."""
+    for out in (csv, gcode):
+        if out is not None:
+            output_target(out, (path,))  # never over the posted file itself: refused before any work
     rec = load(path)
     if csv is not None:
         write_csv(rec, csv)

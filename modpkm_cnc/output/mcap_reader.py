@@ -52,6 +52,29 @@ def _decode(data: bytes) -> JointBatch:
                       arr("qd", (n, nj)), arr("qdd", (n, nj)))
 
 
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def check_mcap(path: str | os.PathLike) -> None:
+    """Raise a clear :class:`ModpkmError` unless ``path`` begins and ends with the MCAP magic (mcap's
+    reader fails on a short file with a struct error or a failed seek, and says nothing of why)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(size - len(MAGIC), 0))
+            tail = f.read(len(MAGIC))
+    except OSError as exc:
+        raise ModpkmError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    if size == 0:
+        raise ModpkmError(f"{path}: empty file, expected an MCAP file")
+    if head != MAGIC:
+        raise ModpkmError(f"{path}: not an MCAP file (it does not begin with the MCAP magic)")
+    if size < 2 * len(MAGIC) or tail != MAGIC:
+        raise ModpkmError(f"{path}: not a complete MCAP file ({size} bytes, no closing MCAP magic: cut "
+                          "short while written or copied?)")
+
+
 def iter_joint_batches(
     path: str | os.PathLike, *, start: float | None = None, end: float | None = None
 ) -> Iterator[JointBatch]:
@@ -62,6 +85,7 @@ def iter_joint_batches(
         kwargs["starting_at"] = max(0, round(start * 1e9))
     if end is not None:
         kwargs["ending_before"] = max(0, round(end * 1e9))
+    check_mcap(path)
     try:
         with open(path, "rb") as f:
             for _schema, _channel, message in make_reader(f).iter_messages(topics=[JOINT_TOPIC], **kwargs):
@@ -95,6 +119,7 @@ def read_joint_stream(path: str | os.PathLike) -> JointStream:
 
 def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, object]]:
     """Metadata records by name, their JSON-encoded values decoded."""
+    check_mcap(path)
     try:
         with open(path, "rb") as f:
             return {m.name: {k: json.loads(v) for k, v in m.metadata.items()}
@@ -105,6 +130,7 @@ def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, object]]:
 
 def read_attachments(path: str | os.PathLike) -> dict[str, tuple[str, bytes]]:
     """Attachments by name: (media type, data)."""
+    check_mcap(path)
     try:
         with open(path, "rb") as f:
             return {a.name: (a.media_type, bytes(a.data)) for a in make_reader(f).iter_attachments()}

@@ -21,6 +21,7 @@ from __future__ import annotations
 import binascii
 import json
 import os
+import stat
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
@@ -78,6 +79,31 @@ def file_mode() -> int:
     return 0o666 & ~mask
 
 
+def output_target(path: str | os.PathLike, inputs: Sequence[str | os.PathLike] = ()) -> tuple[Path, int]:
+    """Where an output named ``path`` is written (through a temporary file renamed onto it) and the mode
+    it gets: a symlink's target (the link stays), the mode of a file already there, else what ``open()``
+    would give. Refuses a path that is something other than a regular file (renaming onto /dev/null or
+    a FIFO would replace it) and one that is the same file as any of ``inputs``."""
+    target = Path(os.path.realpath(path))
+    try:
+        st = os.stat(target)
+    except OSError:  # nothing there yet (or unreadable: creating the temporary file says why)
+        return target, file_mode()
+    if stat.S_ISDIR(st.st_mode):
+        raise ModpkmError(f"{path or '.'}: is a folder; expected the path of a file to write")
+    if not stat.S_ISREG(st.st_mode):
+        raise ModpkmError(f"{path}: not a regular file (a device, FIFO or socket); expected the path of "
+                          "a file to write")
+    for source in inputs:
+        try:
+            same = os.path.samefile(target, source)
+        except OSError:
+            same = False
+        if same:
+            raise ModpkmError(f"{path}: is the input {source}; give another output path")
+    return target, stat.S_IMODE(st.st_mode)
+
+
 def _b64(a: np.ndarray) -> bytes:
     return binascii.b2a_base64(np.ascontiguousarray(a, dtype="<f8"), newline=False)
 
@@ -125,12 +151,14 @@ class JointStreamWriter:
 
     ``joint_names`` fixes the column order of every batch; ``servo_rate`` (Hz) is recorded on the
     channel. Use ``with JointStreamWriter(...) as w: w.write(t, q, qd, qdd); w.finish(summary)``;
-    leaving the block without :meth:`finish` (or by an exception) discards everything.
+    leaving the block without :meth:`finish` (or by an exception) discards everything. The file goes
+    where :func:`output_target` says (never onto one of ``inputs``).
     """
 
     def __init__(
         self, path: str | os.PathLike, joint_names: Sequence[str], servo_rate: float, *,
         job: Mapping[str, object] | None = None, batch_size: int = BATCH_SIZE,
+        inputs: Sequence[str | os.PathLike] = (),
     ) -> None:
         self.path = Path(path)
         self.joint_names = list(joint_names)
@@ -138,13 +166,14 @@ class JointStreamWriter:
         self.batch_size = int(batch_size)
         self.samples = 0
         self._finished = False
-        folder = self.path.parent if str(self.path.parent) else Path(".")
+        self._target, mode = output_target(path, inputs)
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".part", dir=folder)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self._target.name}.", suffix=".part",
+                                       dir=self._target.parent)
         except OSError as exc:
             raise ModpkmError(f"{self.path}: cannot write here: {exc.strerror or exc}") from exc
         self._tmp = Path(tmp)
-        os.chmod(fd, file_mode())  # mkstemp makes 0600; an output file gets the usual umask mode
+        os.chmod(fd, mode)  # mkstemp makes 0600
         self._file = os.fdopen(fd, "wb")
         try:
             self._writer = McapWriter(self._file, level=ZSTD_LEVEL)
@@ -171,6 +200,8 @@ class JointStreamWriter:
     ) -> None:
         if not self._finished:
             self.abort()
+        if isinstance(exc, OSError):  # the disk filled up or failed while writing: an error, not a crash
+            raise ModpkmError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc
 
     @property
     def mcap(self) -> McapWriter:
@@ -207,7 +238,7 @@ class JointStreamWriter:
                 self._writer.add_metadata(SUMMARY_METADATA, _strings(summary))
             self._writer.finish()
             self._file.close()
-            os.replace(self._tmp, self.path)
+            os.replace(self._tmp, self._target)
         except OSError as exc:
             self.abort()
             raise ModpkmError(f"{self.path}: cannot write: {exc.strerror or exc}") from exc

@@ -111,7 +111,7 @@ def plot(path: str | os.PathLike, output: str | os.PathLike) -> Verification:
     rp = replay(path)
     verdict = check(rp)
     fig = figure(rp, verdict)
-    with atomic_write(output, "wb") as f:
+    with atomic_write(output, "wb", (path,)) as f:
         fig.savefig(f, format="png")
     return verdict
 

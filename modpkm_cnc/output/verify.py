@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import KinematicsError, ModpkmError
-from modpkm_cnc.output.mcap_reader import iter_joint_batches, read_attachments, read_metadata
+from modpkm_cnc.output.mcap_reader import check_mcap, iter_joint_batches, read_attachments, read_metadata
 from modpkm_cnc.output.mcap_writer import JOB_METADATA, JOINT_TOPIC, SUMMARY_METADATA
 
 if TYPE_CHECKING:
@@ -76,6 +76,7 @@ def load(path: str | os.PathLike) -> Recording:
     from modpkm_cnc.kinematics.machine import parse_machine
 
     name = str(path)
+    check_mcap(path)
     try:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()

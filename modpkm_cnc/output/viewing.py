@@ -317,7 +317,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
     commanded = [r.evaluate(np.linspace(0.0, r.length, int(r.length / 0.5) + 2)) + rec.origin
                  for r in rp.runs]  # every 0.5 mm
     try:
-        with open(src, "rb") as f_in, atomic_write(dst, "wb") as f_out:
+        with open(src, "rb") as f_in, atomic_write(dst, "wb", (src,)) as f_out:
             reader = make_reader(f_in)
             header = reader.get_header()
             writer = McapWriter(f_out, level=ZSTD_LEVEL)  # as post writes its files

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing
 import pickle
+import signal
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -80,7 +81,12 @@ def local_executor(processes: int) -> Executor:
     else:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["modpkm_cnc.planning.parallel", "modpkm_cnc.planning.warm_kernels"])
-    return ProcessPoolExecutor(processes, mp_context=ctx)
+    return ProcessPoolExecutor(processes, mp_context=ctx, initializer=_default_signals)
+
+
+def _default_signals() -> None:
+    """A planner process dies of SIGTERM (how a pool is stopped early), whatever its parent made of it."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def can_fork_planners() -> bool:
@@ -323,11 +329,18 @@ def _shutdown(pool: Executor, finished: bool) -> None:
         pool.shutdown(wait=True, cancel_futures=True)
         return
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public way to stop them
+    results = getattr(pool, "_result_queue", None)  # shutdown() forgets it
     pool.shutdown(wait=False, cancel_futures=True)
     for p in processes:
         p.terminate()
     for p in processes:
         p.join(5)
+    # A process killed while sending a result leaves half a message in the result pipe: the pool's
+    # manager thread then waits for the rest forever, and exit joins that thread. With every child gone
+    # only this process still holds the pipe's write end; closing it turns the wait into an end of file.
+    writer = getattr(results, "_writer", None)
+    if writer is not None and not any(p.is_alive() for p in processes):
+        writer.close()
 
 
 def _args(task: RunTask) -> tuple:
