@@ -257,3 +257,22 @@ def test_points_of_the_path_are_located_on_it_where_passes_crowd():
     poses = np.concatenate([r.evaluate(rng.uniform(0.0, r.length, 300)) for r in runs])
     loc = pmap.locate(poses)
     assert np.linalg.norm(loc.error, axis=1).max() < 1e-6  # Newton stops within 1e-7 (weighted mm)
+
+
+def test_a_program_that_never_moves_verifies_against_its_program_zero(tmp_path):
+    """No motion, no path to rebuild: the stream must hold the program zero (post's rest pose); a
+    stream moved off it fails the path check."""
+    from modpkm_cnc.planning import PostOptions, post
+
+    out = tmp_path / "still.mcap"
+    post("still.ngc", "biglide3", out, text="G21 G90\nM3 S1000\nG4 P0.5\nM5\nM2\n",
+         options=PostOptions(origin=(10.0, 20.0, -5.0)))
+    verdict = verify(out)
+    assert verdict.ok, _failed(verdict)
+
+    def off(s):
+        t, q, qd, qdd = s
+        q[:, 0] += 0.01  # mm: every sample off the program zero, yet smooth
+        return t, q, qd, qdd
+
+    assert "tool tip on the commanded path" in _failed(verify(rewrite(out, tmp_path / "off.mcap", stream=off)))

@@ -501,12 +501,14 @@ def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap)
     lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
     rot = [i for i, a in enumerate(mach.axes) if a in _ROTARY]
     tool_move = _tool_move_mask(rec)  # not on the path by design: checked as joint lines instead
-    tip = np.where(tool_move, 0.0, np.linalg.norm(loc.error[:, lin], axis=1))
+    # a program that never moves has no path: the stream holds the program zero throughout
+    error = loc.error if pmap.runs else poses - rec.origin
+    tip = np.where(tool_move, 0.0, np.linalg.norm(error[:, lin], axis=1))
     i = int(np.argmax(tip))
     out = [Check("tool tip on the commanded path", float(tip[i]), TIP_BOUND, "mm", bool(tip[i] <= TIP_BOUND),
                  _at(rec, i), f"{len(pmap.runs)} runs rebuilt from the attached program")]
     if rot:
-        ang = np.where(tool_move, 0.0, np.abs(loc.error[:, rot]).max(axis=1))
+        ang = np.where(tool_move, 0.0, np.abs(error[:, rot]).max(axis=1))
         i = int(np.argmax(ang))
         out.append(Check("tool orientation on the commanded path", float(ang[i]), ANGLE_BOUND, "deg",
                          bool(ang[i] <= ANGLE_BOUND), _at(rec, i)))
