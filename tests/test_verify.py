@@ -275,4 +275,5 @@ def test_a_program_that_never_moves_verifies_against_its_program_zero(tmp_path):
         q[:, 0] += 0.01  # mm: every sample off the program zero, yet smooth
         return t, q, qd, qdd
 
-    assert "tool tip on the commanded path" in _failed(verify(rewrite(out, tmp_path / "off.mcap", stream=off)))
+    moved = rewrite(out, tmp_path / "off.mcap", stream=off)
+    assert "tool tip on the commanded path" in _failed(verify(moved))
