@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import planners_left
 
 from modpkm_cnc.errors import Cancelled, PlanningError
 from modpkm_cnc.interpreter import interpret
@@ -230,7 +231,7 @@ def test_post_on_two_processes_writes_the_same_stream_as_on_one(tmp_path, sample
     for d in (da, db):
         d.pop("compute_time_s"), d.pop("output")
     assert da == db
-    assert not multiprocessing.active_children()  # the planners are gone with the job
+    assert not planners_left()  # the planners are gone with the job
 
 
 def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path, eager_pool):
@@ -245,7 +246,7 @@ def test_a_failing_later_run_fails_as_inline_and_writes_nothing(tmp_path, eager_
         assert not out.exists()
     assert errors[0] == errors[1] and ":16:" in errors[0] and "stroke" in errors[0]
     assert eager_pool == [2]
-    assert not multiprocessing.active_children()
+    assert not planners_left()
 
 
 @pytest.mark.parametrize("gap", [0, 6])
@@ -263,7 +264,7 @@ def test_a_bad_line_after_a_failing_run_does_not_hide_it(tmp_path, eager_pool, g
         errors.append(str(info.value))
         assert not (tmp_path / f"{n}.mcap").exists()
     assert errors[0] == errors[1] and ":13:" in errors[0] and "stroke" in errors[0]
-    assert not multiprocessing.active_children()
+    assert not planners_left()
 
 
 def _die(task):
@@ -290,7 +291,7 @@ def test_cancel_stops_the_planners_at_once(tmp_path, eager_pool):
              options=PostOptions(servo_rate=200.0))
     assert eager_pool == [2]
     assert not (tmp_path / "c.mcap").exists()
-    assert not multiprocessing.active_children()
+    assert not planners_left()
 
 
 def test_planners_must_be_positive(tmp_path):

@@ -7,7 +7,6 @@ from __future__ import annotations
 import functools
 import io
 import json
-import multiprocessing
 import os
 import struct
 import sys
@@ -25,6 +24,7 @@ from mcap.reader import NonSeekingReader, SeekingReader, breakup_chunk, make_rea
 from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
 from mcapcontent import content
+from processes import planners_left
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.interpreter import interpret
@@ -379,7 +379,7 @@ def test_two_planners_write_the_file_one_does_rendering_segments_on_the_processe
     one, out1 = _post(tmp_path, key, "one.mcap", planners=1)
     assert {p.name for p in pids.iterdir()} == {str(os.getpid())}
     two, out2 = _post(tmp_path, key, "two.mcap", planners=2)
-    assert not multiprocessing.active_children()
+    assert not planners_left()
     assert one.runs >= 5 and one.samples > 40 * 500
     assert {p.name for p in pids.iterdir()} - {str(os.getpid())}, "no segment rendered on a planner process"
     got, want = content(out2), content(out1)
@@ -429,7 +429,7 @@ def test_a_post_check_violation_before_a_failing_run_is_the_error(tmp_path, monk
     assert "injected violation" in str(info.value) and f":{VIOLATED_LINE}:" in str(info.value)
     assert info.value.line == VIOLATED_LINE
     assert list(tmp_path.iterdir()) == []  # nothing written, no partial file left
-    assert not multiprocessing.active_children()
+    assert not planners_left()
 
 
 def test_without_the_violation_the_later_run_is_the_error(tmp_path):
@@ -437,7 +437,7 @@ def test_without_the_violation_the_later_run_is_the_error(tmp_path):
         post("bad.ngc", "biglide3", tmp_path / "bad.mcap", text=BAD, planners=2)
     assert ":16:" in str(info.value) and "injected" not in str(info.value)
     assert list(tmp_path.iterdir()) == []
-    assert not multiprocessing.active_children()
+    assert not planners_left()
 
 
 # --- 7. every message's sequence is its servo tick -----------------------------------------------------
