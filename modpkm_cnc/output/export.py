@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import ModpkmError
-from modpkm_cnc.output.mcap_writer import output_target
+from modpkm_cnc.output.mcap_writer import output_target, temporary_beside
 from modpkm_cnc.output.verify import PathMap, Recording, load, rebuild_runs, tool_poses
 
 JOINT_LETTERS = ("X", "Y", "Z", "A", "B", "C")
@@ -35,22 +34,17 @@ _CHECK_AT = (0.25, 0.5, 0.75)  # fractions of a joint-space segment checked by f
 def atomic_write(path: str | os.PathLike, mode: str = "w",
                  inputs: Sequence[str | os.PathLike] = ()) -> Iterator[io.IOBase]:
     """A file object writing to a temporary file that replaces ``path`` only if the block succeeds
-    (placed and refused as :func:`~modpkm_cnc.output.mcap_writer.output_target` says)."""
-    target, file_mode = output_target(path, inputs)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
-    except OSError as exc:
-        raise ModpkmError(f"{path}: cannot write here: {exc.strerror or exc}") from exc
-    os.chmod(fd, file_mode)  # mkstemp makes 0600
+    (placed and refused as :func:`~modpkm_cnc.output.mcap_writer.temporary_beside` says)."""
+    target, fd, tmp = temporary_beside(path, inputs)
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": "\n"})) as f:
             yield f
         os.replace(tmp, target)
     except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise ModpkmError(f"{path}: cannot write: {exc.strerror or exc}") from exc
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
 
 

@@ -104,6 +104,19 @@ def output_target(path: str | os.PathLike, inputs: Sequence[str | os.PathLike] =
     return target, stat.S_IMODE(st.st_mode)
 
 
+def temporary_beside(path: str | os.PathLike,
+                     inputs: Sequence[str | os.PathLike] = ()) -> tuple[Path, int, Path]:
+    """(target, fd, temporary path): a new temporary file beside the :func:`output_target` of ``path``,
+    with the mode the output is to have, to be renamed onto the target once complete."""
+    target, mode = output_target(path, inputs)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
+    except OSError as exc:
+        raise ModpkmError(f"{path}: cannot write here: {exc.strerror or exc}") from exc
+    os.chmod(fd, mode)  # mkstemp makes 0600
+    return target, fd, Path(tmp)
+
+
 def _b64(a: np.ndarray) -> bytes:
     return binascii.b2a_base64(np.ascontiguousarray(a, dtype="<f8"), newline=False)
 
@@ -166,14 +179,7 @@ class JointStreamWriter:
         self.batch_size = int(batch_size)
         self.samples = 0
         self._finished = False
-        self._target, mode = output_target(path, inputs)
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self._target.name}.", suffix=".part",
-                                       dir=self._target.parent)
-        except OSError as exc:
-            raise ModpkmError(f"{self.path}: cannot write here: {exc.strerror or exc}") from exc
-        self._tmp = Path(tmp)
-        os.chmod(fd, mode)  # mkstemp makes 0600
+        self._target, fd, self._tmp = temporary_beside(path, inputs)
         self._file = os.fdopen(fd, "wb")
         try:
             self._writer = McapWriter(self._file, level=ZSTD_LEVEL)

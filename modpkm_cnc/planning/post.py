@@ -218,7 +218,7 @@ def post(
     started = time.perf_counter()
     report = progress or (lambda stage, fraction: None)
     name = str(program)
-    text_given = text is not None
+    inputs = (program,) if text is None else ()  # never written over
     if text is None:
         try:
             text = Path(program).read_text(encoding="utf-8", errors="replace")
@@ -256,8 +256,7 @@ def post(
     rate = options.servo_rate
     pool = _pool(planners)
     finished = False
-    with JointStreamWriter(output, mach.joint_names, rate, job=job,
-                           inputs=() if text_given else (program,)) as writer:
+    with JointStreamWriter(output, mach.joint_names, rate, job=job, inputs=inputs) as writer:
         writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
         writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
         view = ViewingChannels(writer.mcap, mach.joint_names, rate, machine=mach, program=Path(name).name)
