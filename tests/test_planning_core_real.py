@@ -298,3 +298,50 @@ def test_a_stalled_plan_names_the_line(monkeypatch):
     with pytest.raises(PlanningError) as err:
         plan_run(run, m, np.zeros(3), file="prog.ngc")
     assert err.value.line in (2, 3) and "stalls at zero" in str(err.value)
+
+
+def test_stage_geometry_is_kept_across_a_refinement_and_equals_a_fresh_evaluation(biglide5):
+    # The check between gridpoints looks its per-stage geometry up by the stage's two gridpoints: after
+    # two stages are split, only the four new stages are evaluated, and every value is what a fresh
+    # evaluation of the refined grid gives, bit for bit.
+    from modpkm_cnc.planning.checks import StageGeometry
+
+    m = biglide5
+    t = np.linspace(0, 2 * np.pi, 60)
+    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
+                           8 * np.cos(t) - 8])
+    (run,) = runs_of(m, moves_from(m, pts, feed=3000.0, p_tol=0.05))
+    space = JointSpace(run, m, np.zeros(5))
+    evaluated = []
+
+    class Counting:
+        dof = space.dof
+
+        def derivatives(self, s):
+            evaluated.append(s.size)
+            return space.derivatives(s)
+
+    def geometry(counting=False):
+        return StageGeometry(Counting() if counting else space, lambda s: feed_caps(run, s, 1.0))
+
+    s = run_gridpoints(space, PlanOptions())[:300]
+    ours = geometry(counting=True)
+    ours.bind(s)
+    every = np.arange(s.size - 1)
+    ours.get("sparse", every, also=("dense", every[::3]))
+    ours.get("caps", every)
+    assert evaluated == [(s.size - 1) * 2 + every[::3].size * 9]
+    split = np.array([10, 150])
+    refined = np.union1d(s, 0.5 * (s[split] + s[split + 1]))
+    ours.bind(refined)
+    fresh = geometry()
+    fresh.bind(refined)
+    all_stages = np.arange(refined.size - 1)
+    for kind, stages in (("sparse", all_stages), ("caps", all_stages), ("dense", all_stages[::5])):
+        for a, b in zip(ours.get(kind, stages), fresh.get(kind, stages), strict=True):
+            np.testing.assert_array_equal(a, b)
+    new_stages = 2 * split.size
+    before = set(zip(s[:-1][every[::3]], s[1:][every[::3]], strict=True))
+    dense_missing = sum(pair not in before for pair in zip(refined[:-1][all_stages[::5]],
+                                                         refined[1:][all_stages[::5]], strict=True))
+    assert evaluated[1:] == [new_stages * 2, dense_missing * 9]

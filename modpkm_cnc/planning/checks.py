@@ -6,6 +6,7 @@ line (``run.line_at``), the actuator or index, the value and the bound.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass, field
 
@@ -143,11 +144,14 @@ def check_corners(space: JointSpace, file: str, tol: float = 1e-3) -> None:
                    f"(relative, bound {tol:g}); blend it (G64) or stop there (G61)")
 
 
+@functools.cache
 def stage_fractions(points: int, clustered: bool = False) -> np.ndarray:
     """Where the check points of a stage sit, as fractions of it (points,): evenly spaced, or
-    clustered towards both ends."""
+    clustered towards both ends (read-only: one array per arguments)."""
     k = np.arange(1, points + 1)
-    return 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
+    f = 0.5 * (1 - np.cos(np.pi * k / (points + 1))) if clustered else k / (points + 1)
+    f.setflags(write=False)
+    return f
 
 
 def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
@@ -171,50 +175,148 @@ def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
                       worst_ratios(x[1:], sdd, dq_left[1:], ddq_left[1:], vmax, amax))
 
 
+class _Rows:
+    """Evaluated values of one kind, a row per stage, appended as they come; ``slot`` (N,) maps the
+    stages of the bound window to their rows (-1: not evaluated yet)."""
+
+    def __init__(self, shapes: list[tuple[int, ...]]) -> None:
+        self.arrays = [np.empty((0, *shape)) for shape in shapes]
+        self.used = 0
+        self.slot = np.zeros(0, dtype=np.int64)
+        self.whole = False  # row k is stage k of the bound window, for every stage
+
+    def rebind(self, slot: np.ndarray) -> None:
+        """Take a new slot map; rows no window stage maps to any more are dropped once they are most
+        of the store (the store stays a few windows long)."""
+        self.slot, self.whole = slot, False
+        if self.used > 4096:
+            live = np.flatnonzero(slot >= 0)
+            if self.used > 4 * max(live.size, 1024):
+                rows = slot[live]
+                self.arrays = [a[rows] for a in self.arrays]
+                slot[live] = np.arange(live.size)
+                self.used = live.size
+
+    def add(self, stages: np.ndarray, values: list[np.ndarray]) -> None:
+        if self.used == 0 and stages.size == self.slot.size:  # a fresh window's every stage: no copy
+            self.arrays, self.used, self.whole = values, stages.size, True
+            self.slot = np.arange(stages.size)
+            return
+        end = self.used + stages.size
+        if end > self.arrays[0].shape[0]:
+            size = max(2 * self.arrays[0].shape[0], end)
+            grown = [np.empty((size, *a.shape[1:])) for a in self.arrays]
+            for g, a in zip(grown, self.arrays, strict=True):
+                g[:self.used] = a[:self.used]
+            self.arrays = grown
+        for a, v in zip(self.arrays, values, strict=True):
+            a[self.used:end] = v
+        self.slot[stages] = np.arange(self.used, end)
+        self.used = end
+
+
+class StageGeometry:
+    """What the check between gridpoints needs of a stage that depends only on its two gridpoints:
+    dq/ds and d²q/ds² at its ``points`` sparse and ``near_points`` dense check points, and the feed cap
+    (mm/s, inf on rapids) at ``feed_points`` evenly spaced interior points.
+
+    A re-solve after a refinement, and the next window on its overlap, leave most stages as they were:
+    their values are looked up by (s_i, s_{i+1}) (exact floats) instead of evaluated again. Values are
+    evaluated on first use, for the stages of the window last bound (:meth:`bind`).
+    ``feed_cap(s)``: the cap at path parameters ``s`` (n,).
+    """
+
+    def __init__(self, space: JointSpace, feed_cap, points: int = 2, near_points: int = 9,
+                 feed_points: int = 7) -> None:
+        self.space, self.feed_cap = space, feed_cap
+        self.points, self.near_points, self.feed_points = points, near_points, feed_points
+        self.fractions = {"sparse": stage_fractions(points), "dense": stage_fractions(near_points, True),
+                          "caps": stage_fractions(feed_points)}
+        nj = space.dof
+        self.rows = {"sparse": _Rows([(points, nj)] * 2), "dense": _Rows([(near_points, nj)] * 2),
+                     "caps": _Rows([(feed_points,)])}
+        self.s = self.ds = np.zeros(0)
+
+    def bind(self, s: np.ndarray) -> None:
+        """Take the stages of gridpoints ``s`` (strictly increasing), keeping the values of those
+        already evaluated."""
+        old, n = self.s, s.size - 1
+        if old.size > 1 and n > 0:
+            i = np.minimum(np.searchsorted(old[:-1], s[:-1]), old.size - 2)
+            same = (old[i] == s[:-1]) & (old[i + 1] == s[1:])
+            for rows in self.rows.values():
+                rows.rebind(np.where(same, rows.slot[i], -1))
+        else:
+            for rows in self.rows.values():
+                rows.rebind(np.full(max(n, 0), -1, dtype=np.int64))
+        self.s, self.ds = s, np.diff(s)
+
+    def get(self, kind: str, idx: np.ndarray, also: tuple[str, np.ndarray] | None = None) -> tuple:
+        """Values of ``kind`` at the points of stages ``idx``, flattened to (len(idx)·k, ...): (dq, ddq)
+        for "sparse" and "dense", (caps,) for "caps". ``also``: another derivative kind and its stages,
+        whose missing values are evaluated in the same kinematics call (a call costs as much as a few
+        hundred points)."""
+        self._fill([(kind, idx)] if also is None else [(kind, idx), also])
+        rows = self.rows[kind]
+        if rows.whole and idx.size == rows.slot.size:
+            return tuple(a.reshape(-1, *a.shape[2:]) for a in rows.arrays)
+        at = rows.slot[idx]
+        return tuple(a[at].reshape(-1, *a.shape[2:]) for a in rows.arrays)
+
+    def _fill(self, requests) -> None:
+        todo = []
+        for kind, idx in requests:
+            missing = idx[self.rows[kind].slot[idx] < 0]
+            if missing.size:
+                todo.append((kind, missing))
+        if not todo:
+            return
+        s0, ds = self.s[:-1], self.ds
+        points = [(s0[m][:, None] + ds[m][:, None] * self.fractions[kind]).ravel() for kind, m in todo]
+        if todo[0][0] == "caps":
+            results = [(np.asarray(self.feed_cap(points[0]), dtype=float),)]
+        elif len(todo) == 1:
+            results = [self.space.derivatives(points[0])[1:]]
+        else:
+            dq, ddq = self.space.derivatives(np.concatenate(points))[1:]
+            cut = points[0].size
+            results = [(dq[:cut], ddq[:cut]), (dq[cut:], ddq[cut:])]
+        for (kind, m), arrays in zip(todo, results, strict=True):
+            k = self.fractions[kind].size
+            self.rows[kind].add(m, [a.reshape(m.size, k, *a.shape[1:]) for a in arrays])
+
+
 def stage_ratios(
-    space: JointSpace, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
-    amax: np.ndarray, inside_caps: np.ndarray, points: int = 2, near: float = 0.99,
-    near_points: int = 9, ends: tuple | None = None, todo: np.ndarray | None = None,
+    geometry: StageGeometry, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray, vmax: np.ndarray,
+    amax: np.ndarray, inside_caps: np.ndarray, near: float = 0.99, ends: tuple | None = None,
+    todo: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Worst |q̇|/vmax or |q̈|/amax, and worst ṡ/feed cap, per stage (N,) at interior points.
 
     Exact constant-acceleration model: ṡ² = ṡ_i² + 2·s̈_i·(s - s_i) on stage i. Stages whose ratio
-    at ``points`` interior points, or at their gridpoints (``ends`` = (dq, ddq, dq_left, ddq_left) at
-    ``s``, when given), exceeds ``near`` are looked at again on ``near_points`` points: a stage that
-    starts on an active limit often peaks just after it. ``inside_caps`` (N, F) is the cap on ṡ (mm/s,
-    inf on rapids) at F evenly spaced interior points of every stage (k / (F + 1) of the way, k = 1..F):
-    it can vary fast inside a blend, so it gets more points. ``todo`` (N,) bool: only these stages are
-    checked, the others get 0.
+    at the sparse interior points of ``geometry`` (bound to ``s``), or at their gridpoints (``ends`` =
+    (dq, ddq, dq_left, ddq_left) at ``s``, when given), exceeds ``near`` are looked at again on its
+    dense points: a stage that starts on an active limit often peaks just after it. ``inside_caps``
+    (N, F): the feed cap at the geometry's F feed points of every stage (it can vary fast inside a blend,
+    so it gets points of its own). ``todo`` (N,) bool: only these stages are checked, the others get 0.
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
     s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
     at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
-
-    def derivs(sp):
-        return space.derivatives(sp)[1:]
-
+    points, near_points = geometry.points, geometry.near_points
     # The dense points of the stages already close at their gridpoints come along with everyone's
-    # sparse points: one kinematics call instead of two (a call costs as much as a few hundred points).
+    # sparse points.
     pre = np.flatnonzero(at_ends > near)
-    sp, x = _interior_of(s0, ds, sd0, u, points)
-    sp_pre, x_pre = _interior_of(s0[pre], ds[pre], sd0[pre], u[pre], near_points, True)
-    dq, ddq = derivs(np.concatenate([sp, sp_pre]))
-    m = sp.size
-    j = worst_ratios(x, np.repeat(u, points), dq[:m], ddq[:m], vmax, amax, points)
+    dq, ddq = geometry.get("sparse", idx, also=("dense", idx[pre]))
+    _, x = _interior_of(s0, ds, sd0, u, points)
+    j = worst_ratios(x, np.repeat(u, points), dq, ddq, vmax, amax, points)
     close = np.flatnonzero(np.maximum(j, at_ends) > near)  # pre and those the sparse points found
     if close.size:
-        dense = np.empty(close.size)
-        was_pre = np.isin(close, pre)
-        dense[was_pre] = worst_ratios(x_pre, np.repeat(u[pre], near_points), dq[m:], ddq[m:], vmax, amax,
-                                    near_points)
-        more = close[~was_pre]
-        if more.size:
-            sp_more, x_more = _interior_of(s0[more], ds[more], sd0[more], u[more], near_points, True)
-            dq_more, ddq_more = derivs(sp_more)
-            dense[~was_pre] = worst_ratios(x_more, np.repeat(u[more], near_points), dq_more, ddq_more, vmax,
-                                         amax, near_points)
-        j[close] = np.maximum(j[close], dense)
+        dq, ddq = geometry.get("dense", idx[close])
+        _, x = _interior_of(s0[close], ds[close], sd0[close], u[close], near_points, True)
+        j[close] = np.maximum(j[close], worst_ratios(x, np.repeat(u[close], near_points), dq, ddq, vmax,
+                                                     amax, near_points))
     feed_points = inside_caps.shape[1]
     _, x = _interior_of(s0, ds, sd0, u, feed_points)
     joint, feed = np.zeros(n), np.zeros(n)

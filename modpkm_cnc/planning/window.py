@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from modpkm_cnc.planning.checks import (
+    StageGeometry,
     check_corners,
     check_poses,
     fail,
@@ -269,21 +270,17 @@ class _Planner:
         self.topp_seconds = 0.0
         self.breaks = piece_breaks(space.run)
         self.checked = _CheckMemo()
+        self.geometry = StageGeometry(space, self.feed_cap, opts.check_points_per_stage,
+                                      feed_points=FEED_POINTS)
 
     def feed_cap(self, s: np.ndarray) -> np.ndarray:
         return feed_caps(self.space.run, s, self.opts.feed_override)
 
-    def inside_caps(self, w: _Window) -> np.ndarray:
-        """Feed cap (N, FEED_POINTS) at the interior points of every stage of ``w`` where both
-        :meth:`stage_feed` and the dense check (:func:`stage_ratios`) look at it."""
-        f = stage_fractions(FEED_POINTS)
-        inside = (w.s[:-1, None] + np.diff(w.s)[:, None] * f).ravel()
-        return self.feed_cap(inside).reshape(-1, FEED_POINTS)
-
     @staticmethod
     def stage_feed(w: _Window, inside: np.ndarray) -> np.ndarray:
         """Feed cap at each gridpoint, lowered so that ṡ² (affine on a stage) stays under the cap inside
-        its stages too (``inside``: :meth:`inside_caps`): ṡ² at both ends of a stage down by the sag of
+        its stages too (``inside`` (N, FEED_POINTS): the cap at the interior points of every stage where
+        the dense check (:func:`stage_ratios`) looks at it too): ṡ² at both ends of a stage down by the sag of
         cap² below its chord, at the points of the dense check. On blends |d tip/ds| is not quite 1 and
         the cap varies a little; a refinement and re-solve would cost more than that little time. Sags
         over ``FEED_SAG`` of cap² are left to the refinement, which loses less time there."""
@@ -309,7 +306,8 @@ class _Planner:
         opts, space = self.opts, self.space
         for attempt in range(opts.max_refinements + 1):
             tight = w.tight[:, None]
-            inside = self.inside_caps(w)
+            self.geometry.bind(w.s)
+            inside = self.geometry.get("caps", np.arange(w.s.size - 1))[0].reshape(-1, FEED_POINTS)
             feed = self.stage_feed(w, inside) * (1 - opts.feed_margin) * w.tight
             xcap = np.minimum(speed_caps(w.dq, self.vplan * tight, feed),
                               speed_caps(w.dq_left, self.vplan * tight, feed))
@@ -329,8 +327,7 @@ class _Planner:
             # window), but its offenders are split along with the committed ones. Found only by the next
             # window, they would cost it a re-solve and often a backtrack into this commit.
             todo, joint_known, feed_known = self.checked.lookup(w.s, sd, sdd)
-            joint, feed = stage_ratios(space, w.s, sd, sdd, self.vlim, self.alim,
-                                       inside, opts.check_points_per_stage,
+            joint, feed = stage_ratios(self.geometry, w.s, sd, sdd, self.vlim, self.alim, inside,
                                        ends=(w.dq, w.ddq, w.dq_left, w.ddq_left), todo=todo)
             joint, feed = np.where(todo, joint, joint_known), np.where(todo, feed, feed_known)
             self.checked.store(w.s, sd, sdd, joint, feed)
