@@ -70,6 +70,9 @@ def test_program_without_end_is_rejected_like_linuxcnc_unless_allowed() -> None:
     assert "File ended with no percent sign or program end" in err.message
     assert err.line == 2
     assert ends("G0 X1\n", require_program_end=False) == [(1, 0, 0, 0, 0, 0)]
+    # Without a final newline the end is on the last line, just after its text.
+    err = error_of("G0 X1\nG0 X2", require_program_end=True)
+    assert (err.line, err.col) == (2, 6)
 
 
 def test_program_stops_at_m2_and_ignores_what_follows() -> None:

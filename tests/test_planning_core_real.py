@@ -159,6 +159,23 @@ def test_out_of_workspace_move_names_its_line(biglide2):
     assert err.value.line == 5 and str(err.value).startswith("prog.ngc:5:")
 
 
+@pytest.mark.parametrize("far", [1e37, 1e300])
+def test_a_move_too_far_out_to_compute_is_out_of_reach_without_warnings(biglide2, far):
+    # Coordinates this large overflow the kinematics: the move is still out of reach at its line, with
+    # no numpy warning printed before the error and no attempt to check it every 0.5 mm.
+    import warnings
+
+    m = biglide2
+    runs = runs_of(m, moves_from(m, [(0, 0), (50, 0), (far, 0)]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(PlanningError) as err:
+            for run in runs:
+                plan_run(run, m, np.zeros(2), file="prog.ngc")
+    assert err.value.line == 3 and "out of reach" in str(err.value)
+    assert "nan" not in str(err.value) and "e+" in str(err.value)
+
+
 def test_sampled_positions_alone_respect_the_limits(biglide5):
     m = biglide5
     pts = [(0, 0, 0, 0, 0), (40, 0, 0, 0, 5), (40, 30, 10, 5, 5), (-20, 50, 0, 10, -5)]

@@ -106,3 +106,6 @@ def test_bad_sample_fails_at_its_line_and_writes_nothing(tmp_path, name, machine
     assert err.value.line == line
     assert f"{name}:{line}:" in str(err.value) and what in str(err.value).lower()
     assert out.read_bytes() == b"keep me" and [p.name for p in tmp_path.iterdir()] == ["out.mcap"]
+    # The actuator or index, the value and the bound are said once, not once per layer.
+    message = str(err.value)
+    assert message.count(" = ") == 2 and message.count(" by ") == 1, message  # the value, and "at s = "

@@ -158,7 +158,7 @@ class _Source:
     (positions to seek back to for loops and calls); G-code itself is ASCII.
     """
 
-    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs", "start", "_lines", "_i", "_tail")
+    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs", "start", "_lines", "_i", "_tail", "bare")
     CHUNK = 1 << 16
 
     def __init__(self, name: str, path: Path | None, data: bytes | None = None) -> None:
@@ -177,6 +177,7 @@ class _Source:
         self._lines: list[str] = []
         self._i = 0
         self._tail = ""
+        self.bare = False        # the last line read had no newline (the file's end)
 
     def readline(self) -> str | None:
         """The next line without its newline, or None at the end of the file."""
@@ -197,7 +198,7 @@ class _Source:
         if not data:
             if not self._tail:
                 return False
-            self._lines, self._i, self._tail = [self._tail], 0, ""
+            self._lines, self._i, self._tail, self.bare = [self._tail], 0, "", True
             return True
         lines = (self._tail + data.decode("latin-1")).split("\n")
         self._tail = lines.pop()
@@ -212,7 +213,7 @@ class _Source:
     def seek(self, pos: tuple[int, int]) -> None:
         self._f.seek(pos[0])
         self.offset, self.lineno = pos
-        self._lines, self._i, self._tail = [], 0, ""
+        self._lines, self._i, self._tail, self.bare = [], 0, "", False
 
     def index_subs(self) -> dict[str, tuple[int, int]]:
         """Positions of every ``oNAME sub`` line of the file (scanned once)."""
@@ -783,7 +784,9 @@ class Interpreter:
             raise GCodeError(self.src.name, self.src.lineno, 1,
                              f"file ended inside O{name} {kind} (expected its end)")
         if self.opt.require_program_end:
-            raise GCodeError(self.src.name, self.src.lineno + 1, 1,
+            src = self.src  # the end is just after the last line, or on it when it has no newline
+            line, column = ((src.lineno, src.offset - src.start) if src.bare else (src.lineno + 1, 1))
+            raise GCodeError(src.name, line, column,
                              "File ended with no percent sign or program end (expected M2, M30 or %)")
 
     def _canonical(self, raw: str) -> Move | bool:

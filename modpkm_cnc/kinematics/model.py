@@ -184,6 +184,10 @@ def _stack(poses: np.ndarray, d1: np.ndarray | None, d2: np.ndarray | None) -> n
     return x
 
 
+def _mm(value: float) -> str:
+    return f"{value:.3f}" if abs(value) < 1e9 else f"{value:.4g}"
+
+
 def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> None:
     """Raise :class:`ReachError` for the first pose where some leg's equation has no real root
     (``disc``: the leg discriminants when already known)."""
@@ -197,9 +201,11 @@ def reach_check(geom: Geometry, piv: Pivot, disc: np.ndarray | None = None) -> N
     off = float(np.sqrt(max(w @ w - (w @ geom.direction[leg]) ** 2, 0.0)))
     name = geom.joint_names[geom.leg_joint[leg]]
     length = float(geom.length[leg])
+    where = (f"the attachment point is {_mm(off)} mm from the rail, {_mm(off - length)} mm beyond the "
+             f"link length {length:g} mm" if np.isfinite(off) else
+             f"the pose is too far out to compute (coordinates {np.max(np.abs(piv.p.value[index])):.4g})")
     raise ReachError(
-        f"pose {index}: out of reach of leg {name}: the attachment point is {off:.3f} mm from the rail, "
-        f"{off - length:.3f} mm beyond the link length {length:g} mm",
+        f"pose {index}: out of reach of leg {name}: {where}",
         index=index, what=f"leg {name}", value=off, bound=length, unit="mm")
 
 

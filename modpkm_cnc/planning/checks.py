@@ -31,7 +31,9 @@ def piece_breaks(run) -> np.ndarray:
 
 def subdivide(breaks: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Points splitting piece k = [breaks[k], breaks[k+1]] into ``counts[k]`` equal parts; all breaks kept."""
-    counts = np.maximum(np.asarray(counts, dtype=np.int64), 1)
+    # Capped: a piece that long (a coordinate near 1e37) is outside every machine, and its first points
+    # fail the reach check.
+    counts = np.asarray(np.nan_to_num(np.clip(counts, 1, 2**20), nan=1.0), dtype=np.int64)
     start = np.repeat(breaks[:-1], counts)
     step = np.repeat(np.diff(breaks) / counts, counts)
     k = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
@@ -52,7 +54,8 @@ def _line(run, s: float) -> int:
 
 
 def fail(run, file: str, s: float, message: str) -> PlanningError:
-    return PlanningError(f"{message} (at s = {s:.3f} mm of the run)", file=file, line=_line(run, s))
+    where = f"{s:.3f}" if abs(s) < 1e9 else f"{s:.4g}"
+    return PlanningError(f"{message} (at s = {where} mm of the run)", file=file, line=_line(run, s))
 
 
 @dataclass(frozen=True)
@@ -87,13 +90,22 @@ def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 10
     worst = Extremes()
     for k in range(0, s_all.size, chunk):
         s = s_all[k:k + chunk]
-        exc, cond = _first_error(space.machine, space.poses(s))
+        with np.errstate(over="ignore", invalid="ignore"):  # huge poses are out of reach, not warnings
+            exc, cond = _first_error(space.machine, space.poses(s))
         if exc is not None:
             where = s[min(max(int(exc.index), 0), s.size - 1)]
             unit = f" {exc.unit}" if exc.unit else ""
             detail = re.sub(r"^pose \d+: ", "", str(exc))  # the batch index means nothing to a user
-            raise fail(space.run, file, where, f"{_KIND.get(type(exc).__name__, 'kinematics')}: "
-                       f"{exc.what} = {exc.value:.6g}{unit}, bound {exc.bound:.6g}{unit}: {detail}") from exc
+            kind = _KIND.get(type(exc).__name__, "kinematics")
+            # The models' own messages name the value and the bound ("joint q1 = 660.5 mm is above its
+            # stroke max 660 mm by ..."; "out of reach of leg q1: the attachment point is ..."): once.
+            if detail.startswith(kind):
+                text = detail
+            elif exc.what and f"{exc.what} = " in detail:
+                text = f"{kind}: {detail}"
+            else:
+                text = f"{kind}: {exc.what} = {exc.value:.6g}{unit}, bound {exc.bound:.6g}{unit}: {detail}"
+            raise fail(space.run, file, where, text) from exc
         if cond is not None:  # a machine model may check without reporting its conditioning
             worst = worst.merged(cond, s)
     return worst
