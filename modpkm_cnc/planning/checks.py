@@ -14,8 +14,7 @@ import numpy as np
 
 from modpkm_cnc.errors import KinematicsError, PlanningError
 from modpkm_cnc.planning.joint_path import JointSpace
-from modpkm_cnc.planning.kernels import block_stats, worst_ratios
-from modpkm_cnc.planning.rows import row_max
+from modpkm_cnc.planning.kernels import block_stats, feed_worst, stage_worst, worst_ratios
 
 
 def piece_breaks(run) -> np.ndarray:
@@ -166,19 +165,6 @@ def stage_fractions(points: int, clustered: bool = False) -> np.ndarray:
     return f
 
 
-def _interior_of(s0, ds, sd0, sdd, points: int, clustered: bool = False):
-    """Path parameters and ṡ² at ``points`` interior points of every stage ((N·points,) each), for
-    stages given by their start ``s0``, length ``ds``, start speed and s̈.
-
-    ``clustered`` puts them at Chebyshev-like fractions, denser towards both ends, where a stage
-    that ends on an active limit peaks.
-    """
-    f = stage_fractions(points, clustered)
-    sp = (s0[:, None] + ds[:, None] * f).ravel()
-    x = np.maximum((sd0[:, None] ** 2 + 2 * sdd[:, None] * ds[:, None] * f).ravel(), 0.0)
-    return sp, x
-
-
 def _end_ratios(sd, sdd, vmax, amax, ends) -> np.ndarray:
     """Worst ratio per stage at its two gridpoints (start: right values, end: left limits)."""
     dq, ddq, dq_left, ddq_left = ends
@@ -314,26 +300,21 @@ def stage_ratios(
     """
     n = s.size - 1
     idx = np.arange(n) if todo is None else np.flatnonzero(todo)
-    s0, ds, sd0, u = s[:-1][idx], np.diff(s)[idx], sd[:-1][idx], sdd[idx]
+    ds, sd0, u = np.diff(s)[idx], sd[:-1][idx], sdd[idx]
     at_ends = np.zeros(idx.size) if ends is None else _end_ratios(sd, sdd, vmax, amax, ends)[idx]
-    points, near_points = geometry.points, geometry.near_points
     # The dense points of the stages already close at their gridpoints come along with everyone's
     # sparse points.
     pre = np.flatnonzero(at_ends > near)
     dq, ddq = geometry.get("sparse", idx, also=("dense", idx[pre]))
-    _, x = _interior_of(s0, ds, sd0, u, points)
-    j = worst_ratios(x, np.repeat(u, points), dq, ddq, vmax, amax, points)
+    j = stage_worst(sd0, u, ds, geometry.fractions["sparse"], dq, ddq, vmax, amax)
     close = np.flatnonzero(np.maximum(j, at_ends) > near)  # pre and those the sparse points found
     if close.size:
         dq, ddq = geometry.get("dense", idx[close])
-        _, x = _interior_of(s0[close], ds[close], sd0[close], u[close], near_points, True)
-        j[close] = np.maximum(j[close], worst_ratios(x, np.repeat(u[close], near_points), dq, ddq, vmax,
-                                                     amax, near_points))
-    feed_points = inside_caps.shape[1]
-    _, x = _interior_of(s0, ds, sd0, u, feed_points)
+        j[close] = np.maximum(j[close], stage_worst(sd0[close], u[close], ds[close],
+                                                    geometry.fractions["dense"], dq, ddq, vmax, amax))
     joint, feed = np.zeros(n), np.zeros(n)
     joint[idx] = j
-    feed[idx] = row_max(np.sqrt(x).reshape(idx.size, feed_points) / inside_caps[idx])
+    feed[idx] = feed_worst(sd0, u, ds, stage_fractions(inside_caps.shape[1]), inside_caps[idx])
     return joint, feed
 
 

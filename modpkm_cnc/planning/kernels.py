@@ -156,6 +156,94 @@ def worst_ratios(x, u, dq, ddq, vmax, amax, points: int = 1) -> np.ndarray:
     return compiled(_worst_ratios)(*arrays, int(points))
 
 
+def _stage_worst(sd0, u, ds, f, dq, ddq, vmax, amax):  # pragma: no cover (compiled)
+    """See :func:`stage_worst`; the arithmetic of ``_worst_ratios`` after ṡ² at the points."""
+    n, points, nj = sd0.size, f.size, dq.shape[1]
+    out = np.empty(n)
+    for g in range(n):
+        worst = -math.inf
+        for p in range(points):
+            x = sd0[g] * sd0[g] + 2 * u[g] * ds[g] * f[p]
+            if x < 0.0:  # rounding at a stop (a NaN stays)
+                x = 0.0
+            root = math.sqrt(x)
+            i = g * points + p
+            for j in range(nj):
+                vel = abs(dq[i, j]) * root / vmax[j]
+                acc = abs(ddq[i, j] * x + dq[i, j] * u[g]) / amax[j]
+                r = vel if vel > acc or vel != vel else acc  # NaN wins, as in np.maximum
+                if r > worst or r != r:  # a NaN worst stays (nothing compares greater)
+                    worst = r
+        out[g] = worst
+    return out
+
+
+def stage_worst(sd0, u, ds, f, dq, ddq, vmax, amax) -> np.ndarray:
+    """Worst actuator ratio (velocity or acceleration, to ``vmax``/``amax``) per stage (n,) at its
+    points: stage g starts at ṡ = ``sd0[g]`` with s̈ = ``u[g]`` over ``ds[g]`` mm, point p sits at
+    fraction ``f[p]`` of it, so ṡ² = sd0² + 2·u·ds·f there; dq/ds and d²q/ds² (n·len(f), nj) hold
+    the points stage by stage."""
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (sd0, u, ds, f, dq, ddq, vmax, amax))
+    return compiled(_stage_worst)(*arrays)
+
+
+def _feed_worst(sd0, u, ds, f, caps):  # pragma: no cover (compiled)
+    """See :func:`feed_worst`."""
+    n, points = caps.shape
+    out = np.empty(n)
+    for g in range(n):
+        worst = -math.inf
+        for p in range(points):
+            x = sd0[g] * sd0[g] + 2 * u[g] * ds[g] * f[p]
+            if x < 0.0:
+                x = 0.0
+            c = caps[g, p]
+            if c != 0.0:
+                r = math.sqrt(x) / c
+            else:  # as numpy's division (numba's would raise)
+                r = math.inf if x > 0.0 else math.nan
+            if r > worst or r != r:
+                worst = r
+        out[g] = worst
+    return out
+
+
+def feed_worst(sd0, u, ds, f, caps) -> np.ndarray:
+    """Worst ṡ / feed cap per stage (n,) at the points ``f`` (as :func:`stage_worst`), the caps (n,
+    len(f)) given there (mm/s, inf on rapids)."""
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (sd0, u, ds, f, caps))
+    return compiled(_feed_worst)(*arrays)
+
+
+def _cap_sag(feed, f, caps, limit):  # pragma: no cover (compiled)
+    """See :func:`cap_sag`."""
+    n, points = caps.shape
+    out = np.empty(n)
+    for g in range(n):
+        x0, x1 = feed[g] * feed[g], feed[g + 1] * feed[g + 1]
+        worst = -math.inf
+        for p in range(points):
+            c = caps[g, p]
+            d = (x0 * (1 - f[p]) + x1 * f[p]) - c * c
+            if d != d:  # inf - inf on rapids
+                worst = 0.0
+                break
+            if d > worst:
+                worst = d
+        sag = worst if 0.0 < worst < math.inf else 0.0
+        out[g] = sag if sag <= limit * min(x0, x1) else 0.0
+    return out
+
+
+def cap_sag(feed, f, caps, limit: float) -> np.ndarray:
+    """Per stage (n,): how far the feed cap² dips below the chord of its gridpoints' cap² at the
+    fractions ``f`` of it (mm²/s²; ``feed`` (n+1,) the caps at the gridpoints, ``caps`` (n, len(f))
+    inside, mm/s); 0 where nothing dips, where a rapid makes it undefined, or where the dip is over
+    ``limit`` × the lower end's cap² (left to the refinement)."""
+    arrays = (np.require(a, np.float64, ("C", "W")) for a in (feed, f, caps))
+    return compiled(_cap_sag)(*arrays, float(limit))
+
+
 def _block_stats(dq, ddq, vlim, alim, prev, has_prev, dt):  # pragma: no cover (compiled)
     """See :func:`block_stats`. NaN handling as numpy's: argmax stops at the first NaN, maxima
     propagate it."""
@@ -207,6 +295,9 @@ def warm() -> None:
     ones = np.ones((2, 1))
     stage_passes(s, ones, 0 * ones, ones, 0 * ones, ones, np.ones(2), 1.0, 0.0)
     worst_ratios(s, s, ones, ones, ones[0], ones[0])
+    stage_worst(s, s, s, s, ones, ones, ones[0], ones[0])
+    feed_worst(s, s, s, s, ones)
+    cap_sag(s, s, ones[:1], 1.0)
     block_stats(ones, ones, ones[0], ones[0], None, 1.0)
     Template("{i0} {f1}").fill(ones @ ones.T)
     moves = [Move(line=1, kind="feed", end=(1.0, 0.0, 0.0, 0.0, 0.0, 0.0), axes=frozenset("X"), feed=60.0)]

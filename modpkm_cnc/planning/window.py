@@ -35,6 +35,7 @@ from modpkm_cnc.planning.checks import (
     subdivide,
 )
 from modpkm_cnc.planning.joint_path import JointSpace
+from modpkm_cnc.planning.kernels import cap_sag
 from modpkm_cnc.planning.rows import row_max, row_min
 from modpkm_cnc.planning.topp import (
     PlanOptions,
@@ -284,13 +285,8 @@ class _Planner:
         cap² below its chord, at the points of the dense check. On blends |d tip/ds| is not quite 1 and
         the cap varies a little; a refinement and re-solve would cost more than that little time. Sags
         over ``FEED_SAG`` of cap² are left to the refinement, which loses less time there."""
-        f = stage_fractions(FEED_POINTS)
-        c2 = inside**2
+        sag = cap_sag(w.feed, stage_fractions(FEED_POINTS), inside, FEED_SAG)
         x = w.feed**2
-        with np.errstate(invalid="ignore"):
-            chord = x[:-1, None] * (1 - f) + x[1:, None] * f
-            sag = np.nan_to_num(row_max(chord - c2), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0)
-        sag = np.where(sag <= FEED_SAG * np.minimum(x[:-1], x[1:]), sag, 0.0)
         drop = np.maximum(np.append(sag, 0.0), np.insert(sag, 0, 0.0))
         return np.sqrt(np.maximum(x - drop, 0.0))
 
