@@ -160,7 +160,10 @@ class _Window:
 def _window_arrays(space: JointSpace, s: np.ndarray, override: float, breaks: np.ndarray) -> _Window:
     # A gridpoint on a piece break belongs to both pieces: keep the left piece's values too (evaluated
     # in the same kinematics call, whose fixed cost matters on short runs).
-    on_break = np.flatnonzero(np.isin(s, breaks[1:-1]))
+    inner = breaks[1:-1]  # sorted: a search instead of np.isin's sort
+    on_break = np.zeros(0, dtype=np.int64)
+    if inner.size:
+        on_break = np.flatnonzero(inner[np.minimum(np.searchsorted(inner, s), inner.size - 1)] == s)
     before = s[on_break] - 64 * np.spacing(max(space.length, 1.0))
     _, dq_all, ddq_all, tangent = space.derivatives_and_tangent(np.concatenate([s, before]))
     feed_all = feed_caps(space.run, np.concatenate([s, before]), override, tangent)
@@ -173,9 +176,10 @@ def _window_arrays(space: JointSpace, s: np.ndarray, override: float, breaks: np
 
 
 def _insert_midpoints(space: JointSpace, w: _Window, stages: np.ndarray, override: float,
-                      parts: int = 4) -> _Window:
+                      parts: int = 6) -> _Window:
     """Split each of ``stages`` into ``parts`` equal stages (one halving rarely suffices: each re-solve
-    costs the whole window)."""
+    costs the whole window; 6 instead of 4 parts cut the solves of stellabee1's dense windows by a
+    fifth, for about 10 % more gridpoints and no loss of time)."""
     f = np.arange(1, parts) / parts
     lo, hi = w.s[stages][:, None], w.s[stages + 1][:, None]
     mids = _window_arrays(space, (lo + (hi - lo) * f).ravel(), override, np.zeros(0))
