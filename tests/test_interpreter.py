@@ -481,3 +481,27 @@ def test_a_non_ascii_character_is_named_as_such():
     with pytest.raises(GCodeError, match=r"2:6: Bad character used: a non-ASCII byte") as err:
         run("G21 G90\nG0 X1\u00a0Y2\nM2\n")
     assert "non-breaking space" in str(err.value)
+
+
+@pytest.mark.parametrize(("words", "p", "q"), [
+    ("G64 P0.5", 0.5, 0.5), ("G64 P0.5 Q0.1", 0.5, 0.1), ("G64", 0.0, 0.0), ("G64 Q0.2", 0.0, 0.2),
+    ("G64 P0.5 Q-1", 0.5, 0.5), ("G64 P-1 Q0.3", 0.0, 0.3), ("G20 G64 P0.01", 0.254, 0.254),
+])
+def test_g64_tolerances_are_linuxcncs(words, p, q):
+    # rs274 traces SET_MOTION_CONTROL_MODE(CANON_CONTINUOUS, P) and SET_NAIVECAM_TOLERANCE(Q): a Q not
+    # given (or negative) is the P, so the common "G64 P0.05" CAM header turns the naive CAM detector on.
+    (move,) = motions(f"G21\n{words}\nG1 X1 F100\n")
+    assert (move.p_tol, move.q_tol) == approx((p, q))
+
+
+@pytest.mark.parametrize("assign", ["#<_x> = 10", "#<_feed> = 1", "#<_u> = 1", "#<_metric> = 0", "#5400 = 3",
+                                    "#5413 = 1", "#5420 = 3", "#5428 = 1"])
+def test_read_only_parameters_refuse_writes_like_linuxcnc(assign):
+    # A write would leave a frozen copy that later reads return (G1 Y#<_x> going to the old value).
+    err = error_of(f"G21 G90\nG0 X50\n{assign}\nG1 Y#<_x> F100\n")
+    assert (err.line, err.col) == (3, 1) and "Cannot assign to read-only parameter" in err.message
+
+
+def test_parameters_next_to_the_read_only_ones_stay_writable():
+    text = "#<_mine> = 3\n#5399 = 4\n#5414 = 5\n#5429 = 6\nG0 X[#<_mine> + #5399 + #5414 + #5429]\n"
+    assert ends(text) == [(18.0, 0, 0, 0, 0, 0)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 
 import numpy as np
@@ -112,7 +113,8 @@ def test_program_file_is_read_when_no_text(tmp_path):
 
 
 @pytest.mark.parametrize("bad", [
-    {"servo_rate": 0.0}, {"servo_rate": float("nan")}, {"feed_override": -1.0}, {"margin": 0.7},
+    {"servo_rate": 0.0}, {"servo_rate": float("nan")}, {"servo_rate": 0.5}, {"servo_rate": 1e-300},
+    {"feed_override": -1.0}, {"feed_override": 1e-300}, {"feed_override": 0.0009}, {"margin": 0.7},
     {"path_tolerance": -0.1}, {"origin": (1.0, 2.0)}, {"origin": ("a", 0, 0)},
 ])
 def test_bad_options_are_planning_errors(bad):
@@ -218,3 +220,49 @@ def test_progress_bar_on_a_terminal(tmp_path, capsys, monkeypatch):
     assert "\rplan" in shown and "100.0 %" in shown
     assert shown.endswith("\r")  # the bar clears its line before the summary is printed
     assert "cycle time" in capsys.readouterr().out
+
+
+def _messages(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.sequence, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+
+DWELLS = "G21 G90 G94 G64\nG4 P45.5\nG1 X20 F6000\nG4 P101.2\nG1 Y20\nG4 P0.3\nM2\n"
+
+
+def test_long_dwells_written_a_few_segments_at_a_time_make_the_same_file(tmp_path, monkeypatch):
+    # A dwell before the first motion, a long one between two (6 segments of 20 000 ticks) and a short
+    # one at the end: laid out a segment at a time the file is the one a single layout makes.
+    post_module = importlib.import_module("modpkm_cnc.planning.post")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    _post(tmp_path / "a", DWELLS)
+    monkeypatch.setattr(post_module, "HOLD_SEGMENTS", 1)
+    summary, stream, out = _post(tmp_path / "b", DWELLS)
+    assert _messages(tmp_path / "a" / "out.mcap") == _messages(out)  # the metadata has the compute time
+    assert summary.cycle_time_s > 147 and stream.t.size == summary.samples
+
+
+def test_a_job_too_long_to_write_fails_at_its_line_before_writing(tmp_path):
+    out = tmp_path / "out.mcap"
+    with pytest.raises(PlanningError) as err:  # 10¹² samples: a typo in a dwell
+        post("p.ngc", "biglide3", out, text="G21 G90\nG1 X20 F6000\nG4 P1000000000\nG1 X0\nM2\n")
+    assert err.value.line == 3 and "samples" in str(err.value) and "dwell" in str(err.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cancel_stops_a_long_dwell_soon(tmp_path):
+    # A dwell of 5.8 days (5·10⁸ samples, under the bound) is written a few segments at a time and
+    # polls for a cancel between them.
+    calls = []
+
+    def cancelled() -> bool:
+        calls.append(1)
+        return len(calls) > 20
+
+    with pytest.raises(Cancelled):
+        post("p.ngc", "biglide3", tmp_path / "out.mcap", text="G21\nG1 X20 F6000\nG4 P500000\nM2\n",
+             cancelled=cancelled)
+    assert len(calls) == 21 and list(tmp_path.iterdir()) == []

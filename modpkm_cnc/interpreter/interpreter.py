@@ -452,8 +452,15 @@ class Interpreter:
     def _assign(self, block: Block) -> None:
         for key, value in block.assigns:
             if isinstance(key, str):
+                # The interpreter's own state (#<_x>, #<_feed>, ...): a write would be a stale copy that
+                # every later read returns, so LinuxCNC refuses it and so do we.
+                name = key[1:]
+                if key.startswith("_") and (name in ("u", "v", "w") or self._named_system(key) is not None):
+                    raise self.error(f"Cannot assign to read-only parameter #<{key}>")
                 self.params.set_named(key, value)
             else:
+                if 5400 <= key <= 5413 or 5420 <= key <= 5428:  # tool and current position
+                    raise self.error(f"Cannot assign to read-only parameter #{key}")
                 self.params.set(key, value)
                 if 5161 <= key <= 5390:
                     self._param_written(key, value)
@@ -1590,8 +1597,9 @@ class Interpreter:
             self.path_mode = "exact_path"
         else:
             self.path_mode = "blend"
-            # LinuxCNC takes a negative P or Q as "not given"
-            p, q = max(words.get("p", 0.0), 0.0), max(words.get("q", 0.0), 0.0)
+            # LinuxCNC takes a negative P or Q as "not given", and Q not given as P
+            p, q = max(words.get("p", 0.0), 0.0), words.get("q", -1.0)
+            q = q if q >= 0.0 else p
             self.p_tol, self.q_tol = p * self.scale, q * self.scale
             return
         self.p_tol = self.q_tol = 0.0

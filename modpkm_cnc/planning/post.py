@@ -65,10 +65,10 @@ class PostOptions:
 
     def __post_init__(self) -> None:
         checks = (
-            ("servo_rate", self.servo_rate, lambda v: 0 < v <= 100_000, "in (0, 100000] Hz"),
+            ("servo_rate", self.servo_rate, lambda v: 1 <= v <= 100_000, "in [1, 100000] Hz"),
             ("path_tolerance", self.path_tolerance, lambda v: v is None or v >= 0, ">= 0 mm"),
             ("orientation_tolerance", self.orientation_tolerance, lambda v: v is None or v >= 0, ">= 0 deg"),
-            ("feed_override", self.feed_override, lambda v: 0 < v <= 10, "in (0, 10]"),
+            ("feed_override", self.feed_override, lambda v: 0.001 <= v <= 10, "in [0.001, 10]"),
             ("margin", self.margin, lambda v: 0 <= v < 0.5, "in [0, 0.5)"),
             ("solver", self.solver, lambda v: v in SOLVERS, " or ".join(SOLVERS)),
         )
@@ -284,6 +284,17 @@ def post(
                 failed.append(exc)
                 raise
 
+        def hold(t: float) -> None:
+            # The whole segments of a long dwell are laid out and written a few at a time: they would
+            # otherwise pile up (a G4 of a day holds 4 000 of them), and a cancel would wait for all.
+            # Cut at segment boundaries, they are the segments one hold_until would make.
+            size = timeline.size
+            last = int(np.ceil(t * rate - 1e-9)) // size * size
+            while timeline.q is not None and timeline.next_k < last:
+                timeline.hold_until(min(last, (timeline.next_k // size + HOLD_SEGMENTS) * size))
+                write_stream()
+                check_cancel()
+
         derate = 1.0 - options.margin
         items = build_path(moves, axes=mach.axes, options=path_options, source=name)
         planned = plan_in_order(
@@ -299,6 +310,7 @@ def post(
                         stops += 1
                         timeline.log(t_end, f"stop: {item.reason}", item.line)
                         t_end += item.dwell_s
+                        _bound(t_end, rate, name, item.line)
                         continue
                     runs += 1
                     tool = plan.space.machine
@@ -308,7 +320,9 @@ def post(
                     start_pose, q_start = (a[0] for a in plan.space.jet(plan.s[:1])[:2])
                     if timeline.q is None:  # a dwell before the first motion waits at its start
                         timeline.rest_at(q_start, start_pose)
-                    elif np.any(np.abs(q_start - timeline.q) > 1e-9):
+                    _bound(t_end + plan.duration, rate, name, int(np.max(item.lines)))
+                    hold(t_end)
+                    if np.any(np.abs(q_start - timeline.q) > 1e-9):
                         # a new tool length: the actuators move to the run's start before it (LinuxCNC
                         # lets the next move absorb the offset; a jump in the stream would be an infinite
                         # speed)
@@ -327,6 +341,7 @@ def post(
             if timeline.q is None:  # nothing moved: the machine waits at the program zero
                 timeline.rest_at(_rest_pose(mach, origin, name), origin)
             # The stream ends on the first tick at or after the end, at rest on the final pose.
+            hold(t_end)
             timeline.hold_until(int(np.ceil(t_end * rate - 1e-9)) + 1)
             write_stream(final=True)
             finished = True
@@ -368,6 +383,10 @@ def _pool(planners: int | Executor) -> LocalPool | Executor | None:
 # Path pieces of the runs planned ahead beyond _depth: a plan holds about 0.5 kB per piece, so this
 # bounds the plans waiting at a few tens of MB while the other planners go past a long run.
 READ_AHEAD_PIECES = 50_000
+# The longest stream a job may write: 10⁹ samples, 11.6 days at 1 kHz, about 120 GB for five actuators.
+# A dwell or a feed override that makes more is taken for a mistake, not left to fill the disk.
+MAX_SAMPLES = 10**9
+HOLD_SEGMENTS = 8  # segments of a long hold laid out and written at a time
 # The planner processes start (~10 ms, and the children's first touches of their copied memory) only
 # for work that pays for them: runs waiting besides the longest with this many pieces (50-170 µs of
 # planning each), or this many stream segments (20 000 ticks, ~20 ms each) waiting to be written.
@@ -382,6 +401,13 @@ def _depth(planners: int | Executor) -> int:
     """Runs planned ahead: enough to keep every planner busy while this process samples."""
     workers = getattr(planners, "_max_workers", None) or (planners if isinstance(planners, int) else 4)
     return 2 * int(workers)
+
+
+def _bound(t_end: float, rate: float, file: str, line: int) -> None:
+    """Refuse a job whose stream would pass :data:`MAX_SAMPLES` by ``t_end`` (s) at ``line``."""
+    if t_end * rate > MAX_SAMPLES:
+        raise PlanningError(f"the job would last {t_end / 3600:.4g} h, over {MAX_SAMPLES:.0e} samples at "
+                            f"{rate:g} Hz (check the dwells and the feed override)", file=file, line=line)
 
 
 def _rest_pose(machine: Machine, origin: np.ndarray, name: str) -> np.ndarray:

@@ -28,10 +28,10 @@ class _In(BaseModel):
 class PostOptionsIn(_In):
     """The options of ``post``; ``None`` means the machine's or the planner's default."""
 
-    servo_rate: float = Field(1000.0, gt=0, le=20_000, description="Hz")
+    servo_rate: float = Field(1000.0, ge=1, le=20_000, description="Hz")
     path_tolerance: float | None = Field(None, ge=0, le=100, description="blend tolerance, mm")
     orientation_tolerance: float | None = Field(None, ge=0, le=90, description="blend tolerance, deg")
-    feed_override: float = Field(1.0, gt=0, le=10, description="factor on programmed feeds")
+    feed_override: float = Field(1.0, ge=0.001, le=10, description="factor on programmed feeds")
     origin: list[Coordinate] | None = Field(None, min_length=3, max_length=3,
                                             description="program zero X Y Z in the machine frame, mm")
     margin: float | None = Field(None, ge=0, lt=0.5,
