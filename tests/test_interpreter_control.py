@@ -289,3 +289,15 @@ def test_m98_m99_match_linuxcnc_expected_traces(case: str) -> None:
     ours = R.from_ours(R.run_ours(R.Case(case, folder / "test.ngc")))
     ref = R.parse_trace((folder / "expected").read_text())
     assert R.first_difference(ours, ref) is None
+
+
+def test_a_program_given_as_text_opens_no_file_beside_its_display_name(tmp_path: Path, monkeypatch) -> None:
+    # The service interprets texts under a display name ("program.ngc"): a subroutine file in its working
+    # folder must not be called; with the folder on subroutine_path it is.
+    (tmp_path / "near.ngc").write_text("o<near> sub\nG0 X7\no<near> endsub\nM2\n")
+    monkeypatch.chdir(tmp_path)
+    text = "o<near> call\nM2\n"
+    with pytest.raises(GCodeError, match="Unable to find subroutine"):
+        list(interpret("program.ngc", text=text))
+    moves = interpret("program.ngc", text=text, options=InterpreterOptions(subroutine_path=(tmp_path,)))
+    assert [m.end[0] for m in moves if m.kind == "rapid"] == [7]

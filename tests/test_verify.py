@@ -277,3 +277,24 @@ def test_a_program_that_never_moves_verifies_against_its_program_zero(tmp_path):
 
     moved = rewrite(out, tmp_path / "off.mcap", stream=off)
     assert "tool tip on the commanded path" in _failed(verify(moved))
+
+
+def test_the_called_subroutine_files_travel_with_the_stream(tmp_path, monkeypatch):
+    # post attaches the subroutine files the program called; verify interprets the program again with
+    # those, wherever it runs and whatever files lie there.
+    from modpkm_cnc.output import read_attachments
+    from modpkm_cnc.planning import post
+
+    prog = tmp_path / "prog"
+    prog.mkdir()
+    (prog / "side.ngc").write_text("o<side> sub\nG1 X#1 F1000\no<side> endsub\nM2\n")
+    (prog / "main.ngc").write_text("G21 G90\nG1 X5 F500\no<side> call [20]\nG1 X0\nM2\n")
+    out = tmp_path / "out.mcap"
+    post(prog / "main.ngc", "biglide3", out, planners=1)
+    attached = read_attachments(out)
+    assert attached["subroutines/side.ngc"] == ("text/x-gcode-subroutine", (prog / "side.ngc").read_bytes())
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "side.ngc").write_text("o<side> sub\nG1 X#1 Y3 F1000\no<side> endsub\nM2\n")  # a decoy
+    monkeypatch.chdir(elsewhere)
+    assert verify(out).ok

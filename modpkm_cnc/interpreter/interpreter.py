@@ -267,9 +267,9 @@ class Interpreter:
         if text is None:
             self.main = _Source(name, path)
             self.folder = path.resolve().parent
-        else:
+        else:  # a text has no folder of its own: its subroutine files come from subroutine_path
             self.main = _Source(name, None, text.encode("utf-8"))
-            self.folder = path.resolve().parent if name else Path.cwd()
+            self.folder = None
         self.sources: dict[Path, _Source] = {}
         self.src = self.main
         self.frames: list[_Frame] = [_Frame(self.main, None, "", 0)]
@@ -1276,7 +1276,7 @@ class Interpreter:
                 return src, subs[name]
         if not re.fullmatch(r"[a-z0-9_.\-]+", name) or name.startswith("."):
             return None
-        for folder in (self.folder, *self.opt.subroutine_path):
+        for folder in (*(() if self.folder is None else (self.folder,)), *self.opt.subroutine_path):
             path = Path(folder) / f"{name}.ngc"
             if path.is_file():
                 path = path.resolve()
@@ -1925,8 +1925,10 @@ def interpret(source: str | os.PathLike, *, text: str | None = None,
               options: InterpreterOptions | None = None) -> Iterator[Move]:
     """Interpret an RS-274/NGC program and yield its canonical moves in order.
 
-    ``source`` is the program file (read lazily) or, when ``text`` is given, only the name used in
-    error messages (and whose folder is searched for subroutine files). Raises :class:`GCodeError`
-    (``file:line:col: message``) for every rejected program; moves before the error are yielded.
+    ``source`` is the program file (read lazily; its folder is searched for subroutine files first) or,
+    when ``text`` is given, only the name used in error messages (subroutine files then come from
+    ``options.subroutine_path`` alone: a server never opens files next to a display name). Raises
+    :class:`GCodeError` (``file:line:col: message``) for every rejected program; moves before the error
+    are yielded.
     """
     return Interpreter(source, text, options or InterpreterOptions()).run()

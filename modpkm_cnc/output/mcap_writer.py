@@ -9,7 +9,8 @@ Layout (documented in ``docs/post.md``):
   so that any MCAP or JSON tool decodes a message while the file stays about as small as raw binary.
   Each message's log time is its first sample's time in ns.
 - metadata ``modpkm.job`` (program, machine, options, versions) written first and ``modpkm.summary``
-  written last, every value JSON-encoded; attachments: the machine file and the G-code program, verbatim.
+  written last, every value JSON-encoded; attachments: the machine file, the G-code program and the
+  subroutine files it called (``subroutines/NAME.ngc``), verbatim.
 
 Nothing appears at ``path`` until :meth:`JointStreamWriter.close` succeeds: the file is written next to
 it under a temporary name and moved into place with :func:`os.replace`; on any failure the temporary
@@ -36,6 +37,7 @@ from modpkm_cnc.output.mcap_file import BuiltChunk, McapWriter
 JOINT_TOPIC = "/joint_stream"
 JOINT_SCHEMA_NAME = "modpkm.JointStreamBatch"
 JOB_METADATA = "modpkm.job"
+SUBROUTINE_MEDIA = "text/x-gcode-subroutine"  # attachments "subroutines/NAME.ngc": called files
 SUMMARY_METADATA = "modpkm.summary"
 PROFILE = "modpkm-cnc"
 BATCH_SIZE = 1000

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -25,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from modpkm_cnc.errors import KinematicsError, ModpkmError
 from modpkm_cnc.output.mcap_reader import check_mcap, iter_joint_batches, read_attachments, read_metadata
-from modpkm_cnc.output.mcap_writer import JOB_METADATA, JOINT_TOPIC, SUMMARY_METADATA
+from modpkm_cnc.output.mcap_writer import JOB_METADATA, JOINT_TOPIC, SUBROUTINE_MEDIA, SUMMARY_METADATA
 
 if TYPE_CHECKING:
     from modpkm_cnc.kinematics import Machine
@@ -64,6 +65,7 @@ class Recording:
     machine_file: str
     program_name: str
     program: str
+    subroutines: dict[str, bytes] = field(default_factory=dict)  # called files by name, as post read them
 
     @property
     def origin(self) -> np.ndarray:
@@ -117,6 +119,7 @@ def load(path: str | os.PathLike) -> Recording:
         t=cat("t"), q=cat("q"), qd=cat("qd"), qdd=cat("qdd"), job=job, summary=meta.get(SUMMARY_METADATA, {}),
         machine=machine, machine_file=tomls[0][0], program_name=programs[0][0],
         program=programs[0][1].decode("utf-8", errors="replace"),  # as post read and attached it
+        subroutines={Path(k).name: v for k, (media, v) in attachments.items() if media == SUBROUTINE_MEDIA},
     )
 
 
@@ -125,7 +128,7 @@ def load(path: str | os.PathLike) -> Recording:
 
 def rebuild_runs(rec: Recording) -> list:
     """The program's runs, re-interpreted and rebuilt with the recorded options (program frame)."""
-    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.interpreter import InterpreterOptions, interpret
     from modpkm_cnc.path import PathOptions, Run, build_path
 
     opts = rec.job.get("options", {})
@@ -136,9 +139,12 @@ def rebuild_runs(rec: Recording) -> list:
                           orientation_tolerance=mach.orientation_tolerance if otol is None else float(otol),
                           machine=mach.name)
     source = str(rec.job.get("program", rec.program_name))
-    moves = interpret(source, text=rec.program)
-    items = build_path(moves, axes=mach.axes, options=options, source=source)
-    return [r for r in items if isinstance(r, Run)]
+    with tempfile.TemporaryDirectory() as folder:  # the called files as post read them, nothing else
+        for name, data in rec.subroutines.items():
+            (Path(folder) / name).write_bytes(data)
+        moves = interpret(source, text=rec.program, options=InterpreterOptions(subroutine_path=(folder,)))
+        items = build_path(moves, axes=mach.axes, options=options, source=source)
+        return [r for r in items if isinstance(r, Run)]
 
 
 @dataclass(frozen=True)

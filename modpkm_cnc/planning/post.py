@@ -211,7 +211,8 @@ def post(
     """
     # The other stages are imported here, not at module level, so that importing the planning core
     # (which imports this package) never needs the whole pipeline.
-    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.interpreter import InterpreterOptions
+    from modpkm_cnc.interpreter.interpreter import Interpreter
     from modpkm_cnc.kinematics import load_machine
     from modpkm_cnc.path import PathOptions, Stop, build_path
 
@@ -233,7 +234,11 @@ def post(
             raise Cancelled(f"{name}: cancelled")
 
     report("interpret", 0.0)
-    moves = interpret(name, text=text)
+    # A program read from its file calls the subroutine files beside it; a text given by the caller
+    # (the service's) calls none.
+    folders = (Path(program).resolve().parent,) if inputs else ()
+    interpreter = Interpreter(name, text, InterpreterOptions(subroutine_path=folders))
+    moves = interpreter.run()
     path_options = PathOptions(
         path_tolerance=mach.path_tolerance if options.path_tolerance is None else options.path_tolerance,
         orientation_tolerance=(mach.orientation_tolerance if options.orientation_tolerance is None
@@ -344,6 +349,8 @@ def post(
             hold(t_end)
             timeline.hold_until(int(np.ceil(t_end * rate - 1e-9)) + 1)
             write_stream(final=True)
+            for path in interpreter.sources:  # what verify needs to interpret the program again
+                writer.attach(f"subroutines/{path.name}", path.read_bytes(), mcap_writer.SUBROUTINE_MEDIA)
             finished = True
         except Cancelled:
             renders.cancel()
