@@ -85,3 +85,13 @@ def test_three_axis_export_uses_x_y_z():
     g1 = next(line for line in prog.text.splitlines() if line.startswith("G1 "))
     assert [w[0] for w in g1.split()[1:]] == ["X", "Y", "Z", "F"]
     assert replay_gcode(rec3, prog.text).deviation <= rec3.machine.path_tolerance + 1e-4
+
+
+def test_the_header_says_how_far_the_tip_leaves_the_path_when_the_samples_are_too_sparse():
+    # At 7.5 Hz two servo samples are already further apart than 0.01 mm of path allows: the program
+    # says the deviation it has, not the tolerance it was asked for.
+    sparse = joint_gcode(load(posted(servo_rate=7.5)), 0.01)
+    assert sparse.deviation > 0.01
+    header = sparse.text.splitlines()[2]
+    assert f"leaves the path by up to {sparse.deviation:.4g} mm" in header and "stays within" not in header
+    assert "stays within 0.01 mm" in joint_gcode(load(posted()), 0.01).text.splitlines()[2]

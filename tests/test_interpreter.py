@@ -505,3 +505,12 @@ def test_read_only_parameters_refuse_writes_like_linuxcnc(assign):
 def test_parameters_next_to_the_read_only_ones_stay_writable():
     text = "#<_mine> = 3\n#5399 = 4\n#5414 = 5\n#5429 = 6\nG0 X[#<_mine> + #5399 + #5414 + #5429]\n"
     assert ends(text) == [(18.0, 0, 0, 0, 0, 0)]
+
+
+def test_a_repeated_canned_cycle_reads_its_kept_r_and_depth_in_the_new_units():
+    # rs274: after G21 the G81 of line 5 rapids to R = 0.1 mm and drills to -0.2 mm (the numbers given
+    # under G20, read as millimetres), from the old retract level 0.1 in = 2.54 mm.
+    text = "G20 G90 G17\nG0 X0 Y0 Z1\nG81 X1 Y1 Z-0.2 R0.1 F10\nG21\nX10\nG80\n"
+    after = [m.end[:3] for m in motions(text) if m.line == 5]
+    assert after == [approx((10, 25.4, 2.54)), approx((10, 25.4, 0.1)), approx((10, 25.4, -0.2)),
+                     approx((10, 25.4, 0.1))]

@@ -47,12 +47,13 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
         raise it.error("Cannot use inverse time feed with canned cycles")
     s = it.scale
     same = it.motion == motion
+    # R and the depth are kept as the program wrote them and read in the units of the block that
+    # repeats the cycle, as LinuxCNC does (R0.1 given in G20 is 0.1 mm after a G21).
     if "r" not in words:
         if not same:
             raise it.error("R clearance plane unspecified in canned cycle")
-        r_word = it.cycle_r
-    else:
-        r_word = words["r"] * s
+    r_given = words.get("r", it.cycle_r)
+    r_word = r_given * s
     reps = words.get("l", 1.0)
     if reps == 0:
         raise it.word_error(block, "l", "Cannot do zero repeats of canned cycle")
@@ -61,7 +62,8 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
     reps = int(reps)
     if not same and lc not in words:
         raise it.error(f"{lc.upper()} value unspecified in {plane} plane canned cycle")
-    cc_word = words[lc] * s if lc in words else it.cycle_cc
+    cc_given = words.get(lc, it.cycle_cc)
+    cc_word = cc_given * s
     cur = it.cur
     current_cc = cur[ic]
     if it.cycle_il is None:
@@ -142,8 +144,7 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
     finally:
         it.path_mode, it.p_tol, it.q_tol = saved
     cur[ia], cur[ib], cur[ic] = aa, bb, clear
-    it.cycle_cc = cc_word
-    it.cycle_r = r_word
+    it.cycle_cc, it.cycle_r = cc_given, r_given  # program units
     it.motion = motion
 
 

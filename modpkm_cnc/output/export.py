@@ -149,11 +149,15 @@ def joint_gcode(rec: Recording, tolerance: float | None = None) -> JointProgram:
     runs = rebuild_runs(rec)
     poses, _, pmap = tool_poses(rec, runs)
     keep, deviation = select_points(rec, poses, pmap, tol)
-    return JointProgram(keep, _gcode_text(rec, keep, tol), deviation, tol)
+    return JointProgram(keep, _gcode_text(rec, keep, tol, deviation), deviation, tol)
 
 
-def _gcode_text(rec: Recording, keep: np.ndarray, tol: float) -> str:
+def _gcode_text(rec: Recording, keep: np.ndarray, tol: float, deviation: float) -> str:
     letters = JOINT_LETTERS[: len(rec.joint_names)]
+    # Where two servo samples are already too far apart for the tolerance, say what it is.
+    within = (f"the tool tip stays within {tol:g} mm of the path" if deviation <= tol else
+              f"the tool tip leaves the path by up to {deviation:.4g} mm, over the {tol:g} mm asked: "
+              f"the servo samples are that far apart")
     q, t = rec.q[keep], rec.t[keep]
     words = np.char.add(np.array(letters)[None, :], np.char.mod("%.5f", q))
     coords = np.array([" ".join(row) for row in words]) if len(q) else np.zeros(0, str)
@@ -166,8 +170,7 @@ def _gcode_text(rec: Recording, keep: np.ndarray, tol: float) -> str:
         f"( joint-space program of {rec.job.get('program', rec.program_name)} on {rec.machine.name}, "
         f"made by modpkm-cnc export )",
         f"( axes are the actuators, mm: {mapping}; each G1 is straight in joint space )",
-        f"( inverse-time feeds, G93; the tool tip stays within {tol:g} mm of the path; "
-        f"{float(t[-1] - t[0]):.3f} s )",
+        f"( inverse-time feeds, G93; {within}; {float(t[-1] - t[0]):.3f} s )",
         "G21 G90 G94 G61",
         f"G0 {coords[0]}" if len(coords) else "",
         "G93",
