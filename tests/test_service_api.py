@@ -281,6 +281,9 @@ def test_hostile_forms_are_4xx(client, kw):
 def test_url_encoded_form_and_undecodable_json(client):
     r = client.post("/jobs", data={"machine": "demo-xy", "program": PROGRAM})
     assert r.status_code == 202 and r.json()["program_name"] == "program.ngc"
+    long = "G21 G90\n" + "G1 X1 F600\nG1 X0\n" * 5000 + "M2\n"  # 100 kB as a text field, under the limit
+    r = client.post("/jobs", data={"machine": "demo-xy", "program": long})
+    assert r.status_code == 202, r.text
     r = client.post("/jobs", content=b'{"machine": "\xff\xfe"}', headers={"content-type": "application/json"})
     assert r.status_code == 422
     secret = "G0 X1 (" + "x" * 50 + ")"

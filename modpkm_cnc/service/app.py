@@ -272,7 +272,8 @@ async def _read_job(request: Request) -> JobIn:
         if ctype == "application/json":
             return JobIn.model_validate_json(await request.body())
         if ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
-            async with request.form(max_files=1, max_fields=4, max_part_size=64 * 1024) as form:
+            # A program sent as a text field may be as large as the body (whose limit answers 413).
+            async with request.form(max_files=1, max_fields=4, max_part_size=1 << 40) as form:
                 upload, name = form.get("program"), _text_field(form, "program_name")
                 if isinstance(upload, UploadFile):
                     raw = await upload.read()
