@@ -301,3 +301,14 @@ def test_a_program_given_as_text_opens_no_file_beside_its_display_name(tmp_path:
         list(interpret("program.ngc", text=text))
     moves = interpret("program.ngc", text=text, options=InterpreterOptions(subroutine_path=(tmp_path,)))
     assert [m.end[0] for m in moves if m.kind == "rapid"] == [7]
+
+
+def test_moves_of_a_subroutine_file_carry_the_line_of_the_call(tmp_path: Path) -> None:
+    # A move's line is one of the program's (messages and the stream's line texts name the program):
+    # the outermost call into the subroutine files; a subroutine of the program itself keeps its lines.
+    (tmp_path / "outer.ngc").write_text("o<outer> sub\nG0 X#1\no<inner> call [#1 + 1]\no<outer> endsub\nM2\n")
+    (tmp_path / "inner.ngc").write_text("o<inner> sub\nG0 Y#1\no<inner> endsub\nM2\n")
+    main = tmp_path / "main.ngc"
+    main.write_text("o<own> sub\nG0 Z#1\no<own> endsub\nG0 X0\no<outer> call [3]\no<own> call [5]\nM2\n")
+    moves = [(m.line, m.end[:3]) for m in interpret(main) if m.kind == "rapid"]
+    assert moves == [(4, (0, 0, 0)), (5, (3, 0, 0)), (5, (3, 4, 0)), (2, (3, 4, 5))]

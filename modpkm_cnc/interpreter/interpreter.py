@@ -530,8 +530,11 @@ class Interpreter:
                 if len(done) >= _FLUSH:
                     yield done
                     done = []
+                # A line of a subroutine file: its moves carry the line of the call in the program
+                # (a move's line is always one of the program's, for messages and the stream's texts).
+                called = self.src is not self.main
                 # after a run of plain lines the next line is known not to be canonical
-                plain = fast and self._plain(done)
+                plain = fast and not called and self._plain(done)
                 raw = self.src.readline()
                 if raw is None:
                     self._end_of_file()
@@ -550,10 +553,10 @@ class Interpreter:
                         done = []
                     self._line(raw)
                 elif move is not True:
-                    done.append(move)
+                    done.append(move._replace(line=self._call_line()) if called else move)
                     continue
                 if out:
-                    done += out
+                    done += [m._replace(line=self._call_line()) for m in out] if called else out
                     out.clear()
         except _Stop:
             done += out
@@ -1268,6 +1271,16 @@ class Interpreter:
         self.frames.pop()
         self.src = frame.source
         self.src.seek(frame.ret)
+
+    def _call_line(self) -> int:
+        """The program's line whose call led into the subroutine file being read."""
+        # A frame holds the caller's source and line; the source it runs is the next frame's.
+        frames = self.frames
+        for k in range(1, len(frames)):
+            runs = frames[k + 1].source if k + 1 < len(frames) else self.src
+            if runs is not self.main:
+                return frames[k].line
+        return self.line
 
     def _find_sub(self, name: str) -> tuple[_Source, tuple[int, int]] | None:
         for src in (self.src, self.main):
