@@ -5,6 +5,7 @@ discarding an attempt's output."""
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Protocol
 
@@ -43,3 +44,5 @@ class FolderResults:
 
     def discard(self, job_id: str, path: Path) -> None:
         path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # the job's folder too, once nothing is left in it
+            path.parent.rmdir()
