@@ -141,7 +141,7 @@ def test_run_job_failure_carries_the_line(store, tmp_path):
     job = _run(store, tmp_path, "G0 X1\n(standin fail)\n")
     assert job.state == "failed" and job.result is None
     assert job.error["type"] == "PlanningError" and job.error["line"] == 2 and job.error["file"] == "p.ngc"
-    assert not any((tmp_path / "results" / job.id).iterdir())
+    assert not (tmp_path / "results" / job.id).exists()  # no output, not even an empty folder
 
 
 def test_run_job_honours_cancel(store, tmp_path):

@@ -26,15 +26,18 @@ class _In(BaseModel):
 
 
 class PostOptionsIn(_In):
-    """The options of ``post``; ``None`` means the machine's or the planner's default."""
+    """The options of ``post``; ``None`` means the machine's or the planner's default. Numbers are JSON
+    numbers (strict: ``true`` is not 1 Hz, ``"1000"`` is not a number)."""
 
-    servo_rate: float = Field(1000.0, ge=1, le=20_000, description="Hz")
-    path_tolerance: float | None = Field(None, ge=0, le=100, description="blend tolerance, mm")
-    orientation_tolerance: float | None = Field(None, ge=0, le=90, description="blend tolerance, deg")
-    feed_override: float = Field(1.0, ge=0.001, le=10, description="factor on programmed feeds")
+    servo_rate: float = Field(1000.0, ge=1, le=20_000, strict=True, description="Hz")
+    path_tolerance: float | None = Field(None, ge=0, le=100, strict=True, description="blend tolerance, mm")
+    orientation_tolerance: float | None = Field(None, ge=0, le=90, strict=True,
+                                                  description="blend tolerance, deg")
+    feed_override: float = Field(1.0, ge=0.001, le=10, strict=True,
+                                 description="factor on programmed feeds")
     origin: list[Coordinate] | None = Field(None, min_length=3, max_length=3,
                                             description="program zero X Y Z in the machine frame, mm")
-    margin: float | None = Field(None, ge=0, lt=0.5,
+    margin: float | None = Field(None, ge=0, lt=0.5, strict=True,
                                  description="fraction of the actuator limits kept in reserve")
     solver: Literal["closed-form", "toppra"] | None = Field(
         None, description="TOPP-RA solver: closed-form (default) or the toppra library (a reference)")
