@@ -495,7 +495,8 @@ def test_g64_tolerances_are_linuxcncs(words, p, q):
 
 
 @pytest.mark.parametrize("assign", ["#<_x> = 10", "#<_feed> = 1", "#<_u> = 1", "#<_metric> = 0", "#5400 = 3",
-                                    "#5413 = 1", "#5420 = 3", "#5428 = 1"])
+                                    "#5413 = 1", "#5420 = 3", "#5428 = 1", "#<_flood> = 1", "#<_mist> = 1",
+                                    "#<_abs_x> = 1", "#<_abs_c> = 1"])
 def test_read_only_parameters_refuse_writes_like_linuxcnc(assign):
     # A write would leave a frozen copy that later reads return (G1 Y#<_x> going to the old value).
     err = error_of(f"G21 G90\nG0 X50\n{assign}\nG1 Y#<_x> F100\n")
@@ -514,3 +515,11 @@ def test_a_repeated_canned_cycle_reads_its_kept_r_and_depth_in_the_new_units():
     after = [m.end[:3] for m in motions(text) if m.line == 5]
     assert after == [approx((10, 25.4, 2.54)), approx((10, 25.4, 0.1)), approx((10, 25.4, -0.2)),
                      approx((10, 25.4, 0.1))]
+
+
+def test_a_repeated_peck_cycle_reads_its_kept_q_in_the_new_units():
+    # rs274: after G21 the G83 of line 5 pecks 0.2 mm (Q0.2 given under G20, read as millimetres):
+    # feeds to -0.1 then -0.3 from R = 0.1 mm.
+    text = "G20 G17 G90 G99\nG0 X0 Y0 Z0.5\nG83 X0 Y0 Z-0.3 R0.1 Q0.2 F10\nG21\nX10\nG80\n"
+    feeds = [m.end[2] for m in motions(text) if m.line == 5 and m.kind == "feed"]
+    assert feeds == [approx(-0.1), approx(-0.3)]

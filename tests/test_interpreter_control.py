@@ -312,3 +312,11 @@ def test_moves_of_a_subroutine_file_carry_the_line_of_the_call(tmp_path: Path) -
     main.write_text("o<own> sub\nG0 Z#1\no<own> endsub\nG0 X0\no<outer> call [3]\no<own> call [5]\nM2\n")
     moves = [(m.line, m.end[:3]) for m in interpret(main) if m.kind == "rapid"]
     assert moves == [(4, (0, 0, 0)), (5, (3, 0, 0)), (5, (3, 4, 0)), (2, (3, 4, 5))]
+
+
+def test_a_program_end_inside_a_subroutine_file_carries_the_line_of_the_call(tmp_path: Path) -> None:
+    (tmp_path / "stop.ngc").write_text("o<stop> sub\nG0 X1\nG1 X7 F100 M2\no<stop> endsub\n")
+    main = tmp_path / "main.ngc"
+    main.write_text("G21\nG0 X0\n\n\no<stop> call\nG0 X9\nM2\n")
+    assert [(m.line, m.kind) for m in interpret(main) if m.kind in ("rapid", "feed", "end")] == [
+        (2, "rapid"), (5, "rapid"), (5, "feed"), (5, "end")]

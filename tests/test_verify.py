@@ -3,6 +3,7 @@ reader and writer) fail on the check that their corruption breaks; unreadable in
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -13,7 +14,7 @@ from test_verify_support import THREE_AXIS, VCARVE_INCH, posted, rewrite
 
 from modpkm_cnc.cli import main
 from modpkm_cnc.errors import ModpkmError
-from modpkm_cnc.output.verify import load, replay, verify
+from modpkm_cnc.output.verify import load, rebuild_runs, replay, verify
 
 
 def _failed(result) -> set[str]:
@@ -286,15 +287,23 @@ def test_the_called_subroutine_files_travel_with_the_stream(tmp_path, monkeypatc
     from modpkm_cnc.planning import post
 
     prog = tmp_path / "prog"
-    prog.mkdir()
-    (prog / "side.ngc").write_text("o<side> sub\nG1 X#1 F1000\no<side> endsub\nM2\n")
+    (prog / "lib").mkdir(parents=True)
+    (prog / "side.ngc").write_text("o<side> sub\nG1 X#1 F1000\no<link> call [#1 / 2]\no<side> endsub\nM2\n")
+    (prog / "lib" / "target.ngc").write_text("o<link> sub\nG1 Y#1\no<link> endsub\nM2\n")
+    (prog / "link.ngc").symlink_to(prog / "lib" / "target.ngc")  # attached by the name it is called as
     (prog / "main.ngc").write_text("G21 G90\nG1 X5 F500\no<side> call [20]\nG1 X0\nM2\n")
     out = tmp_path / "out.mcap"
     post(prog / "main.ngc", "biglide3", out, planners=1)
     attached = read_attachments(out)
     assert attached["subroutines/side.ngc"] == ("text/x-gcode-subroutine", (prog / "side.ngc").read_bytes())
+    assert attached["subroutines/link.ngc"][1] == (prog / "lib" / "target.ngc").read_bytes()
+    assert len([k for k in attached if k.startswith("subroutines/")]) == 2
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (elsewhere / "side.ngc").write_text("o<side> sub\nG1 X#1 Y3 F1000\no<side> endsub\nM2\n")  # a decoy
     monkeypatch.chdir(elsewhere)
     assert verify(out).ok
+    # A file posted before the called files were attached: they are looked for beside the program.
+    rec = load(out)
+    old = dataclasses.replace(rec, subroutines={})
+    assert [r.length for r in rebuild_runs(old)] == [r.length for r in rebuild_runs(rec)]

@@ -105,10 +105,11 @@ def run(it: Interpreter, block: Block, motion: int) -> None:
     if motion in (730, 830):
         if not same and "q" not in words:
             raise it.error(f"Q word missing with G{motion // 10}")
-        q = words["q"] * s if "q" in words else it.cycle_q
+        q_given = words.get("q", it.cycle_q)  # kept in program units, as R and the depth
+        q = q_given * s
         if q <= 0.0:
             raise it.word_error(block, "q", "Negative or zero Q value used")
-        it.cycle_q = q
+        it.cycle_q = q_given
     if motion == 870:
         if not same:
             for letter in "ijk":

@@ -91,6 +91,8 @@ _UNSUPPORTED_M = {19: "M19 spindle orientation", 62: "M62 digital output", 63: "
                   73: "M73 save and autorestore modal state"}
 _CYCLES = frozenset((730, 810, 820, 830, 850, 860, 870, 880, 890))  # LinuxCNC's is_a_cycle
 _AXIS_INDEX = {"x": 0, "y": 1, "z": 2, "a": 3, "b": 4, "c": 5}
+# LinuxCNC's read-only names this interpreter has no value for (as rs274: also every #<_abs_...>)
+_READ_ONLY = frozenset({"u", "v", "w", "flood", "mist"})
 _PLANES = {170: ("XY", 0, 1, 2, "i", "j", "k"), 180: ("XZ", 2, 0, 1, "k", "i", "j"),
            190: ("YZ", 1, 2, 0, "j", "k", "i")}
 _COORD_INDEX = {540: 1, 550: 2, 560: 3, 570: 4, 580: 5, 590: 6, 591: 7, 592: 8, 593: 9}
@@ -271,6 +273,7 @@ class Interpreter:
             self.main = _Source(name, None, text.encode("utf-8"))
             self.folder = None
         self.sources: dict[Path, _Source] = {}
+        self.called_files: dict[str, bytes] = {}  # subroutine files read, by the name they were called as
         self.src = self.main
         self.frames: list[_Frame] = [_Frame(self.main, None, "", 0)]
         self.params = Parameters()
@@ -455,7 +458,8 @@ class Interpreter:
                 # The interpreter's own state (#<_x>, #<_feed>, ...): a write would be a stale copy that
                 # every later read returns, so LinuxCNC refuses it and so do we.
                 name = key[1:]
-                if key.startswith("_") and (name in ("u", "v", "w") or self._named_system(key) is not None):
+                if key.startswith("_") and (name in _READ_ONLY or name.startswith("abs_")
+                                            or self._named_system(key) is not None):
                     raise self.error(f"Cannot assign to read-only parameter #<{key}>")
                 self.params.set_named(key, value)
             else:
@@ -559,7 +563,7 @@ class Interpreter:
                     done += [m._replace(line=self._call_line()) for m in out] if called else out
                     out.clear()
         except _Stop:
-            done += out
+            done += [m._replace(line=self._call_line()) for m in out] if self.src is not self.main else out
             out.clear()
         except Exception as exc:
             if done:
@@ -1292,10 +1296,13 @@ class Interpreter:
         for folder in (*(() if self.folder is None else (self.folder,)), *self.opt.subroutine_path):
             path = Path(folder) / f"{name}.ngc"
             if path.is_file():
-                path = path.resolve()
-                src = self.sources.get(path)
+                src = self.sources.get(path.resolve())
                 if src is None:
-                    src = self.sources[path] = _Source(str(path), path)
+                    # Read whole (subroutine files are small): what ran is what post attaches, under
+                    # the name it was called by (a symlink's, not its target's).
+                    data = path.read_bytes()
+                    src = self.sources[path.resolve()] = _Source(str(path.resolve()), path, data)
+                    self.called_files[path.name] = data
                 subs = src.index_subs()
                 if name in subs:
                     return src, subs[name]

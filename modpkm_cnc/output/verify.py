@@ -142,7 +142,9 @@ def rebuild_runs(rec: Recording) -> list:
     with tempfile.TemporaryDirectory() as folder:  # the called files as post read them, nothing else
         for name, data in rec.subroutines.items():
             (Path(folder) / name).write_bytes(data)
-        moves = interpret(source, text=rec.program, options=InterpreterOptions(subroutine_path=(folder,)))
+        # A file posted before the called files were attached: they are looked for beside the program.
+        path = (folder,) if rec.subroutines else (Path(source).parent,)
+        moves = interpret(source, text=rec.program, options=InterpreterOptions(subroutine_path=path))
         items = build_path(moves, axes=mach.axes, options=options, source=source)
         return [r for r in items if isinstance(r, Run)]
 

@@ -196,7 +196,8 @@ class _Rows:
                 self.used = live.size
 
     def add(self, stages: np.ndarray, values: list[np.ndarray]) -> None:
-        if self.used == 0 and stages.size == self.slot.size:  # a fresh window's every stage: no copy
+        if self.used == 0 and stages.size == self.slot.size and np.all(np.diff(stages) > 0):
+            # every stage of a fresh window, in order: the values become the store, no copy
             self.arrays, self.used, self.whole = values, stages.size, True
             self.slot = np.arange(stages.size)
             return
@@ -256,7 +257,7 @@ class StageGeometry:
         hundred points)."""
         self._fill([(kind, idx)] if also is None else [(kind, idx), also])
         rows = self.rows[kind]
-        if rows.whole and idx.size == rows.slot.size:
+        if rows.whole and idx.size == rows.slot.size and np.all(np.diff(idx) > 0):  # idx = every stage
             return tuple(a.reshape(-1, *a.shape[2:]) for a in rows.arrays)
         at = rows.slot[idx]
         return tuple(a[at].reshape(-1, *a.shape[2:]) for a in rows.arrays)

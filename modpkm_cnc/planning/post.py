@@ -349,8 +349,8 @@ def post(
             hold(t_end)
             timeline.hold_until(int(np.ceil(t_end * rate - 1e-9)) + 1)
             write_stream(final=True)
-            for path in interpreter.sources:  # what verify needs to interpret the program again
-                writer.attach(f"subroutines/{path.name}", path.read_bytes(), mcap_writer.SUBROUTINE_MEDIA)
+            for called, data in interpreter.called_files.items():  # for verify to interpret it again
+                writer.attach(f"subroutines/{called}", data, mcap_writer.SUBROUTINE_MEDIA)
             finished = True
         except Cancelled:
             renders.cancel()
