@@ -100,6 +100,10 @@ BAD = [
     ("psi = [0.5, 2.0]", "psi = [0.5, 1.5]", "workspace", "psi max"),
     ("serial_margin_min = 0.5", "serial_margin_min = 0.95", "workspace", "serial margin of leg"),
     ("path_tolerance = 0.01", "path_tolerance = 0", "path.path_tolerance", "positive"),
+    ("path_tolerance = 0.01", "path_tolerance = 1e300", "path.path_tolerance", "at most 100 mm"),
+    ("orientation_tolerance = 0.05", "orientation_tolerance = 1e6", "path.orientation_tolerance",
+     "at most 90"),
+    ("vmax = 500.0", "vmax = 1" + "0" * 400, "actuators.q3.vmax", "finite number"),  # a TOML integer
     ("[path]\npath_tolerance = 0.01\norientation_tolerance = 0.05\n", "", "path", "missing table"),
     ("length = 150.0", "length = -1.0", "tool.length", "non-negative"),
 ]
@@ -153,3 +157,9 @@ def test_error_names_the_line(tmp_path):
     with pytest.raises(MachineFileError) as info:
         _load(tmp_path, text)
     assert info.value.message.endswith(f"(line {line})")
+
+
+def test_an_integer_wider_than_64_bits_is_a_number(tmp_path):
+    # TOML integers are unbounded; 10**20 mm/s is a (silly but) finite limit, not a traceback.
+    machine = _load(tmp_path, mutate("vmax = 500.0", "vmax = 100000000000000000000"))
+    assert machine.vmax[2] == 1e20

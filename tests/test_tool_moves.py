@@ -14,8 +14,10 @@ from modpkm_cnc.output.verify import verify
 from modpkm_cnc.planning import post
 from modpkm_cnc.planning.transition import joint_move, sample_joint_move
 
+# The tool is tilted (B10) at both changes: G43.1 shifts the programmed tip along Z, the new tool's tip
+# moves along the tool axis, so the actuators must move before the next run (a vertical tool needs not).
 PROGRAM = """G21 G90 G17 G94
-G0 X0 Y0 Z5
+G0 X0 Y0 Z5 B10
 G1 X20 F3000
 G43.1 Z5
 G1 X40
@@ -28,16 +30,16 @@ M2
 @pytest.fixture(scope="module")
 def posted(tmp_path_factory):
     out = tmp_path_factory.mktemp("tool") / "g43.mcap"
-    summary = post("g43.ngc", "biglide3", out, text=PROGRAM)
+    summary = post("g43.ngc", "biglide4", out, text=PROGRAM)
     return out, summary
 
 
 def test_every_view_tick_has_a_tool_pose_also_in_dwells_and_joint_moves(tmp_path):
     """Holds (a dwell before the first motion, between runs) and the joint moves of a tool change get
     their poses too: the rest pose, and the forward kinematics of the tool whose length is moved to."""
-    text = PROGRAM.replace("G0 X0 Y0 Z5\n", "G4 P0.2\nG0 X0 Y0 Z5\nG4 P0.3\n")
+    text = PROGRAM.replace("G0 X0 Y0 Z5 B10\n", "G4 P0.2\nG0 X0 Y0 Z5 B10\nG4 P0.3\n")
     out = tmp_path / "dwell.mcap"
-    post("g43.ngc", "biglide3", out, text=text)
+    post("g43.ngc", "biglide4", out, text=text)
     with open(out, "rb") as f:
         times: dict[str, list[int]] = {}
         for _, channel, message in make_reader(f).iter_messages():
@@ -77,7 +79,7 @@ def test_tool_length_change_moves_the_actuators_without_a_jump(posted):
     stream = read_joint_stream(out)
     rate = summary.servo_rate_hz
     vel = np.abs(np.diff(stream.q, axis=0)) * rate
-    mach = load_machine("biglide3")
+    mach = load_machine("biglide4")
     assert np.all(vel <= mach.vmax * (1 + 1e-6))
     assert verify(out).ok
 
@@ -126,3 +128,29 @@ def test_outputs_get_the_umask_mode_not_mkstemps_0600(posted):
 
     out, _ = posted
     assert stat.S_IMODE(os.stat(out).st_mode) == file_mode()
+
+
+def test_a_tool_length_offset_moves_nothing_and_the_next_move_starts_from_the_shifted_tip(tmp_path):
+    # G43 H1 with a 50 mm longer tool, tool vertical: LinuxCNC's tip is now 50 mm lower where the spindle
+    # was, and G1 X40 cuts straight along X at that depth (it used to rise 50 mm, then ramp down).
+    text = "G21 G90 G94 G49\nG10 L1 P1 Z50\nG0 X0 Y0 Z10\nT1 M6\nG43 H1\nG1 X40 F600\nM2\n"
+    out = tmp_path / "g43.mcap"
+    summary = post("g43.ngc", "biglide3", out, text=text, planners=1)
+    assert summary.tool_moves == () and summary.path_length_mm == pytest.approx(50.0)
+    stream = read_joint_stream(out)
+    cut = stream.t > stream.t[np.flatnonzero(stream.q[:, 2] >= 10.0 - 1e-9)[0]]
+    assert np.ptp(stream.q[cut, 2]) < 1e-9  # the spindle height (the serial Z) never moves again
+    assert summary.cycle_time_s < 40 / 10 + 1.0  # 40 mm at 10 mm/s, not a 64 mm ramp after a lift
+    assert verify(out).ok
+
+
+@pytest.mark.parametrize("length", [50.0, -30.0])
+def test_verify_measures_the_tip_speed_of_the_tool_in_use(tmp_path, length):
+    # A tilted tool 50 mm longer (30 mm shorter) than the machine file's: the machine file's tip moves
+    # faster (slower) than the real one; the feed check must see the real 10 mm/s.
+    text = (f"G21 G90 G94\nG10 L1 P1 Z{length:g}\nT1 M6\nG0 G43 H1 Z0\nG1 X10 B10 F600\nM2\n")
+    out = tmp_path / "tilted.mcap"
+    post("t.ngc", "biglide4", out, text=text, planners=1)
+    result = verify(out)
+    (feed,) = [c for c in result.checks if c.name == "tool-tip speed / programmed feed"]
+    assert result.ok and 0.99 < feed.value <= 1.0

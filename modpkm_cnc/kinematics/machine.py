@@ -266,6 +266,10 @@ class _Reader:
         value = table[leaf]
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(key, f"expected a number, got {type(value).__name__} {value!r}")
+        try:
+            value = float(value)  # a TOML integer has no bound: 10**30 is a float here, 10**400 is not
+        except OverflowError:
+            raise self.fail(key, f"expected a finite number, got {value}") from None
         if not np.isfinite(value):
             raise self.fail(key, f"expected a finite number, got {value}")
         if positive and value <= 0:
@@ -438,6 +442,12 @@ class _Reader:
         self.unknown(path, "path", _SCHEMA["path"])
         path_tol = self.number(path, "path.path_tolerance", positive=True)
         orient_tol = self.number(path, "path.orientation_tolerance", positive=True)
+        # As the service bounds the options: a blend wider than that is no tolerance, and verify weighs
+        # a degree as path_tolerance / orientation_tolerance mm.
+        if path_tol > 100:
+            raise self.fail("path.path_tolerance", f"expected at most 100 mm, got {path_tol:g}")
+        if orient_tol > 90:
+            raise self.fail("path.orientation_tolerance", f"expected at most 90 deg, got {orient_tol:g}")
 
         stroke_arr = np.array(stroke)
         machine = Machine(

@@ -521,7 +521,16 @@ def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap)
         out.append(Check("tool orientation on the commanded path", float(ang[i]), ANGLE_BOUND, "deg",
                          bool(ang[i] <= ANGLE_BOUND), _at(rec, i)))
     if len(poses) > 1:
-        speed = np.linalg.norm(np.diff(poses[:, lin], axis=0), axis=1) * rec.servo_rate
+        # The real tip is off·u below the machine file's (G43 along the tool axis u): between two samples
+        # of one run its step is that of the forward kinematics less off·Δu.
+        step = np.diff(poses[:, lin], axis=0)
+        if pmap.runs:
+            run = loc.run
+            same = (run[1:] == run[:-1]) & (run[:-1] >= 0)
+            off = np.where(same, pmap.offsets[np.maximum(run[:-1], 0)], 0.0)
+            u = _tool_axis(poses, mach.axes)[:, ["XYZ".index(mach.axes[c]) for c in lin]]
+            step -= off[:, None] * np.diff(u, axis=0)
+        speed = np.linalg.norm(step, axis=1) * rec.servo_rate
         override = float(rec.job.get("options", {}).get("feed_override", 1.0))
         cap = pmap.tip_feed(loc, override)
         allowed = np.maximum(cap[1:], cap[:-1])  # a feed may change at a piece boundary inside a step

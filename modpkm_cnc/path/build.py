@@ -179,6 +179,10 @@ class _Builder:
             if tuple(mv.tool_offset) != self.tool_offset:
                 self._stop(mv.line, "tool_offset")
                 self.tool_offset = tuple(mv.tool_offset)
+                if mv.end is not None:
+                    # G43/G49 moves nothing: the tip the interpreter now reports (the old one shifted by
+                    # the change of offset) is where the next move starts, as in LinuxCNC.
+                    self.pos = tuple(float(v) for v in mv.end)
         elif k == "spindle":
             sign = math.copysign(1.0, mv.value) if mv.value != 0 else 0.0
             if sign != self.spindle:

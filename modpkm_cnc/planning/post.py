@@ -328,9 +328,8 @@ def post(
                     _bound(t_end + plan.duration, rate, name, int(np.max(item.lines)))
                     hold(t_end)
                     if np.any(np.abs(q_start - timeline.q) > 1e-9):
-                        # a new tool length: the actuators move to the run's start before it (LinuxCNC
-                        # lets the next move absorb the offset; a jump in the stream would be an infinite
-                        # speed)
+                        # a new tool length with the tool tilted: the actuators move to the run's start
+                        # before it (a jump in the stream would be an infinite speed)
                         move = joint_move(timeline.q, q_start, tool.vmax * derate, tool.amax * derate)
                         check_joint_move(tool, move, start_pose, file=name, line=int(item.lines[0]))
                         timeline.move(move, t_end, tool, start_pose)

@@ -1,9 +1,10 @@
 """Rest-to-rest moves in joint space between two actuator positions.
 
-A tool length change (G43 H, G43.1, G49) between two runs changes the actuator position of the same
-programmed tip pose: the next run starts where the old tool would not. LinuxCNC lets the next move
-absorb the offset; we do the same explicitly, with a synchronised straight line in joint space before
-the run (every actuator starts and stops together), so the stream never jumps. The line's profile is
+A tool length change (G43 H, G43.1, G49) moves nothing: as in LinuxCNC the programmed tip shifts by the
+change of offset along Z, where the spindle is, and the next run starts there. With the tool tilted the
+new tool's tip lies along the tool axis instead, so the actuators must move to the run's start: a
+synchronised straight line in joint space before the run (every actuator starts and stops together),
+so the stream never jumps. The line's profile is
 a trapezoid of the normalised progress σ ∈ [0, 1], scaled so that no actuator exceeds its (derated)
 velocity or acceleration limit; the poses along it are checked like any planned pose.
 """
