@@ -45,6 +45,8 @@ def test_ik_text_reports_psi_and_bounds(capsys):
     (["ik", "biglide2", "0", "460"], "out of reach of leg q1"),
     (["fk", "biglide2", "700", "450"], "above its stroke max"),
     (["ik", "nosuch", "0", "0"], "no such machine"),
+    (["ik", "biglide5", "inf", "0", "0", "0", "0"], "expects finite numbers, got X = inf"),
+    (["fk", "biglide2", "nan", "400"], "expects finite numbers, got q1 = nan"),
     (["analyze", "biglide2", "-o", "map.svg"], "expected a .png"),
 ])
 def test_wrong_usage_is_a_clear_error(capsys, argv, fragment):

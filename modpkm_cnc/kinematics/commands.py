@@ -44,6 +44,9 @@ def _values(m: Machine, values: list[float], names: tuple[str, ...], what: str) 
     if len(values) != len(names):
         raise ModpkmError(f"{m.name}: {what} expects {len(names)} values ({' '.join(names)}), "
                           f"got {len(values)}")
+    bad = [f"{n} = {v}" for n, v in zip(names, values, strict=True) if not np.isfinite(v)]
+    if bad:
+        raise ModpkmError(f"{m.name}: {what} expects finite numbers, got {', '.join(bad)}")
     return np.array([values], dtype=float)
 
 
