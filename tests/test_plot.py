@@ -43,3 +43,5 @@ def test_plot_writes_a_png_and_shows_a_failure(tmp_path, capsys):
     assert not verdict.ok and (tmp_path / "bad.png").exists()
     assert main(["plot", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "x.png")]) == 2
     assert not (tmp_path / "x.png").exists()
+    assert main(["plot", str(posted()), "-o", str(tmp_path / "report.txt")]) == 2  # a PNG under that name
+    assert not (tmp_path / "report.txt").exists()

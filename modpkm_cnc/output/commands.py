@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from modpkm_cnc.errors import ModpkmError
 
@@ -76,6 +77,8 @@ def _export(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from modpkm_cnc.output.plot import plot
 
+    if Path(args.output).suffix.lower() != ".png":  # the report is a PNG whatever the name says
+        raise ModpkmError(f"{args.output}: expected a .png output file")
     verdict = plot(args.file, args.output)
     print(f"wrote {args.output} (verify: {'PASSED' if verdict.ok else 'FAILED'})")
     return 0
