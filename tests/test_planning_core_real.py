@@ -42,6 +42,13 @@ def moves_from(machine, points, kind="feed", feed=600.0, **kw):
     return full[0], out + [Move(line=len(full) + 1, kind="end")]
 
 
+def cam_loop5(n: int) -> np.ndarray:
+    """``n`` points (n, 5) of a closed CAM-like 5-axis loop: X Y Z mm, A B deg."""
+    t = np.linspace(0, 2 * np.pi, n)
+    return np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
+                            8 * np.cos(t) - 8])
+
+
 def bang_bang(distance, v, a):
     return distance / v + v / a if distance > v * v / a else 2 * np.sqrt(distance / a)
 
@@ -119,9 +126,7 @@ def test_blended_program_matches_the_phase_plane_reference(biglide5):
 
 def test_windowed_equals_single_solve_on_a_cam_like_path(biglide5):
     m = biglide5
-    t = np.linspace(0, 2 * np.pi, 400)
-    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
-                           8 * np.cos(t) - 8])
+    pts = cam_loop5(400)
     (run,) = runs_of(m, moves_from(m, pts, feed=6000.0, p_tol=0.02))
     single = plan_run(run, m, np.zeros(5), PlanOptions(window_stages=100_000))
     windowed = plan_run(run, m, np.zeros(5), PlanOptions(window_stages=50))
@@ -261,9 +266,7 @@ def test_blends_where_acceleration_binds_get_enough_stages(biglide5):
     # dip of the optimum across a blend); the blend stages bring it under 1 %. Slow, the feed binds and
     # the grid is left as it was.
     m = biglide5
-    t = np.linspace(0, 2 * np.pi, 300)
-    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
-                           8 * np.cos(t) - 8])
+    pts = cam_loop5(300)
     origin = np.zeros(5)
     for feed, limited in ((30_000.0, True), (600.0, False)):
         (run,) = runs_of(m, moves_from(m, pts, feed=feed, p_tol=0.05))
@@ -324,9 +327,7 @@ def test_stage_geometry_is_kept_across_a_refinement_and_equals_a_fresh_evaluatio
     from modpkm_cnc.planning.checks import StageGeometry
 
     m = biglide5
-    t = np.linspace(0, 2 * np.pi, 60)
-    pts = np.column_stack([60 * np.cos(t), 45 * np.sin(2 * t), 5 * np.sin(t), 8 * np.sin(3 * t),
-                           8 * np.cos(t) - 8])
+    pts = cam_loop5(60)
     (run,) = runs_of(m, moves_from(m, pts, feed=3000.0, p_tol=0.05))
     space = JointSpace(run, m, np.zeros(5))
     evaluated = []

@@ -145,13 +145,19 @@ def test_rotary_words_on_a_three_axis_machine_are_refused(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_cancel_raises_and_writes_nothing(tmp_path):
-    calls = []
+def cancel_after(polls: int):
+    """A ``cancelled`` callback that says yes from poll ``polls + 1`` on, and the list of its polls."""
+    calls: list[int] = []
 
     def cancelled() -> bool:
         calls.append(1)
-        return len(calls) > 2
+        return len(calls) > polls
 
+    return cancelled, calls
+
+
+def test_cancel_raises_and_writes_nothing(tmp_path):
+    cancelled, _ = cancel_after(2)
     out = tmp_path / "out.mcap"
     with pytest.raises(Cancelled):
         post("p.ngc", "biglide3", out, text=SQUARE, cancelled=cancelled)
@@ -256,12 +262,7 @@ def test_a_job_too_long_to_write_fails_at_its_line_before_writing(tmp_path):
 def test_cancel_stops_a_long_dwell_soon(tmp_path):
     # A dwell of 5.8 days (5·10⁸ samples, under the bound) is written a few segments at a time and
     # polls for a cancel between them.
-    calls = []
-
-    def cancelled() -> bool:
-        calls.append(1)
-        return len(calls) > 20
-
+    cancelled, calls = cancel_after(20)
     with pytest.raises(Cancelled):
         post("p.ngc", "biglide3", tmp_path / "out.mcap", text="G21\nG1 X20 F6000\nG4 P500000\nM2\n",
              cancelled=cancelled)

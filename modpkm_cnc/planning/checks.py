@@ -228,7 +228,6 @@ class StageGeometry:
     def __init__(self, space: JointSpace, feed_cap, points: int = 2, near_points: int = 9,
                  feed_points: int = 7) -> None:
         self.space, self.feed_cap = space, feed_cap
-        self.points, self.near_points, self.feed_points = points, near_points, feed_points
         self.fractions = {"sparse": stage_fractions(points), "dense": stage_fractions(near_points, True),
                           "caps": stage_fractions(feed_points)}
         nj = space.dof
