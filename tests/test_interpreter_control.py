@@ -320,3 +320,17 @@ def test_a_program_end_inside_a_subroutine_file_carries_the_line_of_the_call(tmp
     main.write_text("G21\nG0 X0\n\n\no<stop> call\nG0 X9\nM2\n")
     assert [(m.line, m.kind) for m in interpret(main) if m.kind in ("rapid", "feed", "end")] == [
         (2, "rapid"), (5, "rapid"), (5, "feed"), (5, "end")]
+
+
+def test_a_missing_end_after_a_last_call_without_newline_is_reported_after_its_text(tmp_path: Path) -> None:
+    # The end of the file is just after the last line's text, also when that line is a call that
+    # returned (to a subroutine file, or to one of the program's own).
+    (tmp_path / "side.ngc").write_text("o<side> sub\nG0 X2\no<side> endsub\nM2\n")
+    cases = (("G0 X1\no<side> call", (2, 13)), ("o<s> sub\nG0 X3\no<s> endsub\nG0 X1\no<s> call", (5, 10)),
+             ("G0 X1\nG0 X2\n", (3, 1)))
+    for text, where in cases:
+        main = tmp_path / "main.ngc"
+        main.write_text(text)
+        with pytest.raises(GCodeError, match="File ended with no percent sign") as err:
+            list(interpret(main, options=InterpreterOptions(require_program_end=True)))
+        assert (err.value.line, err.value.col) == where, text

@@ -160,7 +160,7 @@ class _Source:
     (positions to seek back to for loops and calls); G-code itself is ASCII.
     """
 
-    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs", "start", "_lines", "_i", "_tail", "bare")
+    __slots__ = ("name", "path", "_f", "offset", "lineno", "subs", "start", "_lines", "_i", "_tail")
     CHUNK = 1 << 16
 
     def __init__(self, name: str, path: Path | None, data: bytes | None = None) -> None:
@@ -179,7 +179,6 @@ class _Source:
         self._lines: list[str] = []
         self._i = 0
         self._tail = ""
-        self.bare = False        # the last line read had no newline (the file's end)
 
     def readline(self) -> str | None:
         """The next line without its newline, or None at the end of the file."""
@@ -200,7 +199,7 @@ class _Source:
         if not data:
             if not self._tail:
                 return False
-            self._lines, self._i, self._tail, self.bare = [self._tail], 0, "", True
+            self._lines, self._i, self._tail = [self._tail], 0, ""
             return True
         lines = (self._tail + data.decode("latin-1")).split("\n")
         self._tail = lines.pop()
@@ -209,13 +208,25 @@ class _Source:
         self._lines, self._i = lines, 0
         return True
 
+    def last_line_length(self) -> int | None:
+        """Characters of the file's last line when it has no newline (None when the file ends with
+        one); for a position at the end of the file."""
+        here = self._f.tell()
+        end = self._f.seek(0, io.SEEK_END)
+        self._f.seek(max(0, end - self.CHUNK))
+        data = self._f.read()
+        self._f.seek(here)
+        if data.endswith(b"\n") or (not data and end == 0):
+            return None
+        return len(data) - (data.rfind(b"\n") + 1)
+
     def tell(self) -> tuple[int, int]:
         return self.offset, self.lineno
 
     def seek(self, pos: tuple[int, int]) -> None:
         self._f.seek(pos[0])
         self.offset, self.lineno = pos
-        self._lines, self._i, self._tail, self.bare = [], 0, "", False
+        self._lines, self._i, self._tail = [], 0, ""
 
     def index_subs(self) -> dict[str, tuple[int, int]]:
         """Positions of every ``oNAME sub`` line of the file (scanned once)."""
@@ -799,7 +810,8 @@ class Interpreter:
                              f"file ended inside O{name} {kind} (expected its end)")
         if self.opt.require_program_end:
             src = self.src  # the end is just after the last line, or on it when it has no newline
-            line, column = ((src.lineno, src.offset - src.start) if src.bare else (src.lineno + 1, 1))
+            tail = src.last_line_length()  # the end is after the last line, or on it without a newline
+            line, column = (src.lineno + 1, 1) if tail is None else (src.lineno, tail + 1)
             raise GCodeError(src.name, line, column,
                              "File ended with no percent sign or program end (expected M2, M30 or %)")
 
