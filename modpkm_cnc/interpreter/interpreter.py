@@ -279,10 +279,10 @@ class Interpreter:
         path = Path(name)
         if text is None:
             self.main = _Source(name, path)
-            self.folder = path.resolve().parent
+            self.folders: tuple[Path, ...] = (path.resolve().parent,)
         else:  # a text has no folder of its own: its subroutine files come from subroutine_path
             self.main = _Source(name, None, text.encode("utf-8"))
-            self.folder = None
+            self.folders = ()
         self.sources: dict[Path, _Source] = {}
         self.called_files: dict[str, bytes] = {}  # subroutine files read, by the name they were called as
         self.src = self.main
@@ -545,9 +545,7 @@ class Interpreter:
                 if len(done) >= _FLUSH:
                     yield done
                     done = []
-                # A line of a subroutine file: its moves carry the line of the call in the program
-                # (a move's line is always one of the program's, for messages and the stream's texts).
-                called = self.src is not self.main
+                called = self.src is not self.main  # a subroutine file: no fast path, lines remapped
                 # after a run of plain lines the next line is known not to be canonical
                 plain = fast and not called and self._plain(done)
                 raw = self.src.readline()
@@ -568,13 +566,13 @@ class Interpreter:
                         done = []
                     self._line(raw)
                 elif move is not True:
-                    done.append(move._replace(line=self._call_line()) if called else move)
+                    done.append(self._in_program([move])[0] if called else move)  # the hot path
                     continue
                 if out:
-                    done += [m._replace(line=self._call_line()) for m in out] if called else out
+                    done += self._in_program(out)
                     out.clear()
         except _Stop:
-            done += [m._replace(line=self._call_line()) for m in out] if self.src is not self.main else out
+            done += self._in_program(out)
             out.clear()
         except Exception as exc:
             if done:
@@ -809,7 +807,7 @@ class Interpreter:
             raise GCodeError(self.src.name, self.src.lineno, 1,
                              f"file ended inside O{name} {kind} (expected its end)")
         if self.opt.require_program_end:
-            src = self.src  # the end is just after the last line, or on it when it has no newline
+            src = self.src
             tail = src.last_line_length()  # the end is after the last line, or on it without a newline
             line, column = (src.lineno + 1, 1) if tail is None else (src.lineno, tail + 1)
             raise GCodeError(src.name, line, column,
@@ -1288,15 +1286,20 @@ class Interpreter:
         self.src = frame.source
         self.src.seek(frame.ret)
 
-    def _call_line(self) -> int:
-        """The program's line whose call led into the subroutine file being read."""
+    def _in_program(self, moves: list[Move]) -> list[Move]:
+        """``moves`` made on the line being read, with the line of the call into it when that line is in
+        a subroutine file: a move's line is always one of the program's (for messages and the stream's
+        line texts)."""
+        if self.src is self.main:
+            return moves
         # A frame holds the caller's source and line; the source it runs is the next frame's.
         frames = self.frames
+        line = self.line
         for k in range(1, len(frames)):
-            runs = frames[k + 1].source if k + 1 < len(frames) else self.src
-            if runs is not self.main:
-                return frames[k].line
-        return self.line
+            if (frames[k + 1].source if k + 1 < len(frames) else self.src) is not self.main:
+                line = frames[k].line
+                break
+        return [m._replace(line=line) for m in moves]
 
     def _find_sub(self, name: str) -> tuple[_Source, tuple[int, int]] | None:
         for src in (self.src, self.main):
@@ -1305,15 +1308,16 @@ class Interpreter:
                 return src, subs[name]
         if not re.fullmatch(r"[a-z0-9_.\-]+", name) or name.startswith("."):
             return None
-        for folder in (*(() if self.folder is None else (self.folder,)), *self.opt.subroutine_path):
+        for folder in (*self.folders, *self.opt.subroutine_path):
             path = Path(folder) / f"{name}.ngc"
             if path.is_file():
-                src = self.sources.get(path.resolve())
+                real = path.resolve()
+                src = self.sources.get(real)
                 if src is None:
                     # Read whole (subroutine files are small): what ran is what post attaches, under
                     # the name it was called by (a symlink's, not its target's).
                     data = path.read_bytes()
-                    src = self.sources[path.resolve()] = _Source(str(path.resolve()), path, data)
+                    src = self.sources[real] = _Source(str(real), path, data)
                     self.called_files[path.name] = data
                 subs = src.index_subs()
                 if name in subs:

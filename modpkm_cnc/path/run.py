@@ -41,9 +41,9 @@ class Stop:
 class Run:
     """One continuous motion that starts and ends at rest.
 
-    The path parameter s runs over [0, ``length``]: tool-tip arc length in mm, except on blends (where
-    |d tip/ds| is not 1) and on rotary-only pieces (tip standing still), where it is the rotary angle
-    norm in degrees. Poses are rows over
+    The path parameter s runs over [0, ``length``]: tool-tip arc length in mm, except on blends (mm,
+    but |d tip/ds| is not 1) and on rotary-only pieces (tip standing still: the rotary angle norm in
+    degrees). Poses are rows over
     ``axes`` (the machine axes): mm for X Y Z, degrees for A B C, in the G53 frame of the program
     (``tool_offset`` is constant over the run and not applied). Per piece: ``breaks`` (k + 1,) boundaries
     in s (first 0, last ``length``), ``lines`` source line, ``rapid``, ``kinds`` (line, arc, helix, rotary,
