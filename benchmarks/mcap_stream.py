@@ -66,7 +66,7 @@ def write_batched(path: Path, data) -> None:
     with JointStreamWriter(path, NAMES, 1000.0) as w:
         for i in range(0, len(t), 10_000):
             sl = slice(i, i + 10_000)
-            w.write(t[sl], q[sl], qd[sl], qdd[sl])
+            w.write(q[sl], qd[sl], qdd[sl])
         w.finish({})
 
 

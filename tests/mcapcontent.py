@@ -1,11 +1,15 @@
-"""What two posted MCAP files must share to count as the same output."""
+"""What two posted MCAP files must share to count as the same output, and the joint stream's message
+class as Google's protobuf builds it from the file's schema data (an independent decoder)."""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
+
+from modpkm_cnc.output.mcap_writer import JOINT_SCHEMA_NAME, joint_batch_descriptor
 
 
 def content(path: Path) -> tuple[list, list, list]:
@@ -17,3 +21,14 @@ def content(path: Path) -> tuple[list, list, list]:
     metadata = [(m.name, {k: v for k, v in m.metadata.items() if k not in ("compute_time_s", "output")})
                 for m in reader.iter_metadata()]
     return messages, metadata, [(a.name, a.media_type, a.data) for a in reader.iter_attachments()]
+
+
+def batch_class():
+    """modpkm.JointStreamBatch as Google's protobuf builds it from our schema data (skips without it)."""
+    descriptor_pb2 = pytest.importorskip("google.protobuf.descriptor_pb2")
+    from google.protobuf import descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(joint_batch_descriptor()).file:
+        pool.Add(file)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(JOINT_SCHEMA_NAME))

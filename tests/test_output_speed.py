@@ -1,15 +1,14 @@
 """The fast output side of ``post`` writes exactly what the straightforward one does.
 
-The reference is the documented dicts through ``json.dumps``, one ``mcap.writer.Writer.add_message``
-per message (mcap's writer, not :class:`~modpkm_cnc.output.mcap_file.McapWriter`), in the order
-``post`` has always written them: the joint-stream batches (base64 by ``base64``) and the viewing
-channels (joint states of a block, then tool pose and frame per kept sample, a log message per
+The reference is one ``mcap.writer.Writer.add_message`` per message (mcap's writer, not
+:class:`~modpkm_cnc.output.mcap_file.McapWriter`), in the order ``post`` has always written them: the
+joint-stream batches (serialised by Google's protobuf) and the viewing channels (the documented dicts
+through ``json.dumps`` (joint states of a block, then tool pose and frame per kept sample, a log message per
 executed G-code line).
 """
 
 from __future__ import annotations
 
-import base64
 import io
 import itertools
 import json
@@ -22,7 +21,7 @@ import pytest
 from jsonref import Measured, dumps
 from mcap.reader import make_reader
 from mcap.writer import Writer
-from mcapcontent import content
+from mcapcontent import batch_class, content
 
 from modpkm_cnc.output import JointStreamWriter, read_joint_stream
 from modpkm_cnc.output.mcap_file import McapWriter
@@ -44,21 +43,17 @@ STREAM = sys.modules["modpkm_cnc.planning.stream"]
 SAMPLES = Path(__file__).resolve().parents[1] / "gcode_samples"
 
 
-def _b64(a) -> str:
-    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
-
-
-def _plain_batches(first_index, t, q, qd, qdd, joint_names, batch_size=1000, names_json=None):
-    """:func:`~modpkm_cnc.output.mcap_writer.joint_batches` as the documented dict through ``json.dumps``."""
+def _plain_batches(first_index, q, qd, qdd, rate, batch_size=1000):
+    """:func:`~modpkm_cnc.output.mcap_writer.joint_batches` as Google's protobuf serialises the message."""
+    cls = batch_class()
     stamps, datas, seqs = [], [], []
-    for i in range(0, len(t), batch_size):
+    for i in range(0, len(q), batch_size):
         sl = slice(i, i + batch_size)
-        ns = round(float(t[i]) * 1e9)
-        msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": first_index + i,
-               "count": len(t[sl]), "joint_names": list(joint_names),
-               "t": _b64(t[sl]), "q": _b64(q[sl]), "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl])}
+        ns = round((first_index + i) / rate * 1e9)
+        msg = cls(first_index=first_index + i, count=len(q[sl]), q=np.ravel(q[sl]), qd=np.ravel(qd[sl]),
+                  qdd=np.ravel(qdd[sl]))
         stamps.append(ns)
-        datas.append(json.dumps(msg).encode())
+        datas.append(msg.SerializeToString())
         seqs.append(first_index + i)
     return stamps, datas, seqs
 
@@ -147,35 +142,31 @@ def test_post_writes_the_messages_of_the_plain_path(tmp_path, monkeypatch, progr
 
 
 @pytest.mark.parametrize("batch", [1, 7, 1000])
-def test_batches_are_json_dumps_of_the_documented_dict(tmp_path, batch):
+def test_batches_are_what_protobuf_serialises(tmp_path, batch):
     """Whatever the arrays' dtype, byte order and layout; names that JSON must escape."""
     rng = np.random.default_rng(batch)
     names = ['q"1', "j%2", "\u00e93"]
     n = 2345
-    t = np.arange(n) / 1000.0 + 3.0
     q = rng.normal(0.0, 100.0, (n, 3)) * rng.choice([1.0, 0.0, -0.0], (n, 3))
     qd = np.asfortranarray(rng.normal(size=(n, 3)))
     qdd = rng.normal(size=(n, 3)).astype(">f8")
     cuts = [0, 1, 999, 1500, n]
     with JointStreamWriter(tmp_path / "a.mcap", names, 1000.0, batch_size=batch) as w:
         for a, b in itertools.pairwise(cuts):
-            w.write(t[a:b], q[a:b], qd[a:b], qdd[a:b].astype(np.float32) if a == 999 else qdd[a:b])
+            w.write(q[a:b], qd[a:b], qdd[a:b].astype(np.float32) if a == 999 else qdd[a:b])
         w.finish()
-    want, index = [], 0
+    want = []
     for a, b in itertools.pairwise(cuts):
-        for i in range(a, b, batch):
-            sl = slice(i, min(i + batch, b))
-            ns = round(float(t[i]) * 1e9)
-            acc = qdd[sl].astype(np.float32) if a == 999 else qdd[sl]
-            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": index,
-                   "count": sl.stop - sl.start, "joint_names": names, "t": _b64(t[sl]), "q": _b64(q[sl]),
-                   "qd": _b64(qd[sl]), "qdd": _b64(acc)}
-            want.append((ns, ns, index, json.dumps(msg).encode()))
-            index += sl.stop - sl.start
+        acc = qdd[a:b].astype(np.float32).astype(float) if a == 999 else qdd[a:b].astype(float)
+        for ns, data, seq in zip(*_plain_batches(a, q[a:b], qd[a:b].copy(), acc, 1000.0, batch), strict=True):
+            want.append((ns, ns, seq, data))
     with open(tmp_path / "a.mcap", "rb") as f:
+        reader = make_reader(f)
         got = [(m.log_time, m.publish_time, m.sequence, m.data)
-               for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+               for _, _, m in reader.iter_messages(log_time_order=False)]
+        (channel,) = reader.get_summary().channels.values()
     assert got == want
+    assert json.loads(channel.metadata["joint_names"]) == names
 
 
 def _view_messages(cls, poses: np.ndarray) -> list[tuple]:

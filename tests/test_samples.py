@@ -4,12 +4,12 @@ servo clock, rest at both ends, forward kinematics of the end pose, and the plai
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcapcontent import batch_class
 
 from modpkm_cnc.errors import PlanningError
 from modpkm_cnc.kinematics import load_machine
@@ -87,7 +87,7 @@ def test_sample_posts_and_its_stream_rechecks(tmp_path, name, machine, end):
     with open(out, "rb") as f:
         reader = make_reader(f)
         batches = reader.iter_messages(topics=["/joint_stream"])
-        counts = sum(json.loads(msg.data)["count"] for _, _, msg in batches)
+        counts = sum(batch_class().FromString(msg.data).count for _, _, msg in batches)
         metadata = {r.name for r in reader.iter_metadata()}
     assert counts == s.t.size and {"modpkm.job", "modpkm.summary"} <= metadata
     attachments = read_attachments(out)

@@ -173,12 +173,13 @@ def test_clean_results_keeps_only_named_results(store, tmp_path):
         sorted([job.id, f"{job.id}/{job.result}"])
 
 
-def _stream_file(path, t, batch_size=1000):
+def _stream_file(path, t, batch_size=1000, rate=1000.0):
+    """Samples at ``t`` = k / ``rate``."""
     from modpkm_cnc.output import JointStreamWriter
 
     q = np.column_stack([t * 10, -t])
-    with JointStreamWriter(path, ("q1", "q2"), 1000.0, batch_size=batch_size) as w:
-        w.write(t, q, q, q)
+    with JointStreamWriter(path, ("q1", "q2"), rate, batch_size=batch_size) as w:
+        w.write(q, q, q)
         w.finish()
     return q
 
@@ -188,10 +189,9 @@ def test_iter_samples_resumes_at_any_index(tmp_path, warp):
     from modpkm_cnc.service.pipeline import iter_samples
 
     n = 35_000
-    t = np.arange(n) / 1000.0
-    if warp:  # a faster clock than the seek assumes: it lands past ``start`` and must fall back
-        t = t / 3
-    q = _stream_file(tmp_path / "s.mcap", t, batch_size=700)
+    rate = 3000.0 if warp else 1000.0  # warp: a faster clock than the seek assumes, it lands past
+    t = np.arange(n) / rate            # ``start`` and must fall back
+    q = _stream_file(tmp_path / "s.mcap", t, batch_size=700, rate=rate)
     for start in (0, 1, 699, 700, 12_345, 20_000, n - 1, n, n + 10):
         blocks = list(iter_samples(tmp_path / "s.mcap", start, 1000.0))
         got_t = np.concatenate([b[1] for b in blocks]) if blocks else np.empty(0)

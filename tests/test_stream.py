@@ -23,7 +23,7 @@ from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, SeekingReader, breakup_chunk, make_reader
 from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
 from mcap.stream_reader import StreamReader
-from mcapcontent import content
+from mcapcontent import batch_class, content
 from processes import planners_left
 
 from modpkm_cnc.errors import PlanningError
@@ -457,7 +457,7 @@ def test_every_sequence_is_the_servo_tick(tmp_path, monkeypatch, key, rate, segm
         topic, ticks = channel.topic, m.log_time * rate / 1e9
         seen[topic] += 1
         if topic == JOINT_TOPIC:
-            first = json.loads(m.data)["first_index"]
+            first = batch_class().FromString(m.data).first_index
             assert m.sequence == first == round(ticks)
         elif topic == LOG_TOPIC:
             # the first tick at or after its time

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import Writer
+from test_verify_support import rewrite
 
 from modpkm_cnc.kinematics import load_machine
 from modpkm_cnc.output import read_joint_stream
@@ -87,35 +87,14 @@ def test_tool_length_change_moves_the_actuators_without_a_jump(posted):
 def test_verify_catches_a_detour_inside_a_tool_move(posted, tmp_path):
     out, summary = posted
     t0, t1, _ = summary.tool_moves[0]
-    bad = tmp_path / "bad.mcap"
-    import base64
-    import json
 
-    with open(out, "rb") as f, open(bad, "wb") as g:
-        reader = make_reader(f)
-        w = Writer(g)
-        w.start(profile="modpkm-cnc", library="test")
-        summ = reader.get_summary()
-        schemas = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summ.schemas.items()}
-        chans = {cid: w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0),
-                                         dict(c.metadata)) for cid, c in summ.channels.items()}
-        for _, channel, m in reader.iter_messages():
-            data = m.data
-            if channel.topic == "/joint_stream":
-                msg = json.loads(data)
-                t = np.frombuffer(base64.b64decode(msg["t"]), "<f8")
-                q = np.frombuffer(base64.b64decode(msg["q"]), "<f8").reshape(len(t), -1).copy()
-                mid = np.flatnonzero((t > t0) & (t < t1))
-                if mid.size:
-                    q[mid[mid.size // 2], 0] += 0.01  # 10 µm off the joint line, tiny for the limits
-                    msg["q"] = base64.b64encode(q.astype("<f8").tobytes()).decode()
-                    data = json.dumps(msg).encode()
-            w.add_message(chans[m.channel_id], m.log_time, data, m.publish_time, m.sequence)
-        for a in reader.iter_attachments():
-            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        for md in reader.iter_metadata():
-            w.add_metadata(md.name, md.metadata)
-        w.finish()
+    def detour(stream):
+        t, q, qd, qdd = stream
+        mid = np.flatnonzero((t > t0) & (t < t1))
+        q[mid[mid.size // 2], 0] += 0.01  # 10 µm off the joint line, tiny for the limits
+        return t, q, qd, qdd
+
+    bad = rewrite(out, tmp_path / "bad.mcap", stream=detour)
     failed = {c.name for c in verify(bad).failed}
     assert "tool-length moves are joint lines between rests" in failed
 

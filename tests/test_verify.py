@@ -95,11 +95,16 @@ def test_a_dropped_batch_fails(tmp_path):
 
 
 def test_a_repeated_batch_fails(tmp_path):
-    def repeat(s):
+    failed = _failed(verify(rewrite(posted(), tmp_path / "repeated.mcap", repeat=(1,))))
+    assert {"sample indices contiguous from 0", "time monotone (no gaps, no repeats)"} <= failed
+
+
+def test_samples_replayed_under_new_indices_fail(tmp_path):
+    def replay(s):
         return tuple(np.concatenate([a[:1500], a[1000:]]) for a in s)
 
-    failed = _failed(verify(rewrite(posted(), tmp_path / "repeated.mcap", stream=repeat)))
-    assert "time monotone (no gaps, no repeats)" in failed or "sample times at k / servo rate" in failed
+    failed = _failed(verify(rewrite(posted(), tmp_path / "replayed.mcap", stream=replay)))
+    assert "q1 velocity (finite differences)" in failed  # the positions jump back 0.5 s of motion
 
 
 def test_a_limit_raised_in_the_metadata_fails(tmp_path):
@@ -165,7 +170,7 @@ def test_a_file_without_attachments_is_unreadable(tmp_path):
 
     out = tmp_path / "bare.mcap"
     with JointStreamWriter(out, ("q1",), 1000.0, job={"program": "p.ngc"}) as w:
-        w.write(np.zeros(3), np.zeros((3, 1)), np.zeros((3, 1)), np.zeros((3, 1)))
+        w.write(np.zeros((3, 1)), np.zeros((3, 1)), np.zeros((3, 1)))
         w.finish({})
     with pytest.raises(ModpkmError, match="attached"):
         verify(out)

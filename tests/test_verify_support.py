@@ -4,7 +4,6 @@ session, and a rewriter that builds corrupted copies of it with the plain mcap r
 from __future__ import annotations
 
 import atexit
-import base64
 import functools
 import json
 import shutil
@@ -16,7 +15,8 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
+from modpkm_cnc.output import iter_joint_batches
+from modpkm_cnc.output.mcap_writer import JOINT_TOPIC, joint_batches
 
 # 5 axes: a plunge and its retract on one line (two passes over the same points), blended corners with
 # rotation, an arc and a dwell; posts in about two seconds.
@@ -88,62 +88,43 @@ def posted(machine: str = "biglide5", text: str = SMALL5, servo_rate: float = 10
     return out
 
 
-def _b64(a: np.ndarray) -> str:
-    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
-
-
 Stream = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
 def rewrite(src: Path, dst: Path, *, stream: Callable[[Stream], Stream] | None = None,
-            drop: tuple[int, ...] = (), metadata: Callable[[str, dict], dict] | None = None,
+            drop: tuple[int, ...] = (), repeat: tuple[int, ...] = (),
+            metadata: Callable[[str, dict], dict] | None = None,
             attachment: Callable[[str, bytes], bytes] | None = None,
             channel: Callable[[dict], dict] | None = None) -> Path:
     """Copy ``src`` to ``dst`` record by record, changing what the callbacks change: ``stream`` maps
-    the whole (t, q, qd, qdd) of the joint stream (re-batched as written), ``drop`` removes joint-stream
-    messages by index, ``metadata(name, decoded dict)``, ``attachment(name, data)`` and ``channel``
-    (the joint channel's metadata) return replacements."""
+    the whole (t, q, qd, qdd) of the joint stream (re-batched from index 0 as written; the times it
+    returns are not stored, sample k being at k / the channel's rate), ``drop`` removes joint-stream
+    messages by index and ``repeat`` writes them twice, ``metadata(name, decoded dict)``,
+    ``attachment(name, data)`` and ``channel`` (the joint channel's metadata) return replacements."""
     with open(src, "rb") as f:
         reader = make_reader(f)
         records = list(reader.iter_messages(log_time_order=False))
         metas = [(m.name, {k: json.loads(v) for k, v in m.metadata.items()}) for m in reader.iter_metadata()]
         atts = [(a.name, a.media_type, bytes(a.data)) for a in reader.iter_attachments()]
     joint = [(s, c, m) for s, c, m in records if c.topic == JOINT_TOPIC]
-    kept = [json.loads(m.data) for i, (_, _, m) in enumerate(joint) if i not in drop]
-    names = kept[0]["joint_names"]
-    nj = len(names)
-
-    def arr(msg: dict, key: str) -> np.ndarray:
-        return np.frombuffer(base64.b64decode(msg[key]), "<f8").reshape(msg["count"], -1)
-
-    first = [m["first_index"] for m in kept]
-    t, q, qd, qdd = (np.concatenate([arr(m, k) for m in kept]) for k in ("t", "q", "qd", "qdd"))
-    t = t[:, 0]
-    if stream is not None:
-        t, q, qd, qdd = stream((t.copy(), q.copy(), qd.copy(), qdd.copy()))
-        first = None  # re-indexed from 0
+    batches = list(iter_joint_batches(src))
+    kept = [b for i, b in enumerate(batches) if i not in drop for _ in range(2 if i in repeat else 1)]
+    if stream is None:
+        parts = [(b.first_index, b.q, b.qd, b.qdd) for b in kept]
+    else:
+        cat = [np.concatenate([getattr(b, k) for b in kept]).copy() for k in ("t", "q", "qd", "qdd")]
+        _, q, qd, qdd = stream(tuple(cat))
+        parts = [(i, q[i:i + 1000], qd[i:i + 1000], qdd[i:i + 1000]) for i in range(0, len(q), 1000)]
     schema, chan = joint[0][0], joint[0][1]
     with open(dst, "wb") as f:
         w = Writer(f)
         w.start(profile="modpkm-cnc", library="test rewrite")
         sid = w.register_schema(schema.name, schema.encoding, schema.data)
-        meta = dict(chan.metadata)
-        cid = w.register_channel(JOINT_TOPIC, chan.message_encoding, sid,
-                                 metadata=channel(meta) if channel else meta)
-        sizes = [m["count"] for m in kept] if first is not None else [1000] * (len(t) // 1000 + 1)
-        start = 0
-        for b, size in enumerate(sizes):
-            sl = slice(start, start + size)
-            if start >= len(t):
-                break
-            ns = round(float(t[start]) * 1e9)
-            index = first[b] if first is not None else start
-            msg = {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "first_index": index,
-                   "count": len(t[sl]), "joint_names": names, "t": _b64(t[sl]), "q": _b64(q[sl]),
-                   "qd": _b64(qd[sl]), "qdd": _b64(qdd[sl])}
-            w.add_message(cid, ns, json.dumps(msg).encode(), ns, index)
-            start += size
-        assert q.shape[1] == nj
+        meta = channel(dict(chan.metadata)) if channel else dict(chan.metadata)
+        cid = w.register_channel(JOINT_TOPIC, chan.message_encoding, sid, metadata=meta)
+        for index, q, qd, qdd in parts:
+            (ns,), (data,), (seq,) = joint_batches(index, q, qd, qdd, float(meta["servo_rate_hz"]), len(q))
+            w.add_message(cid, ns, data, ns, seq)
         for name, d in metas:
             d = metadata(name, d) if metadata else d
             w.add_metadata(name, {k: json.dumps(v) for k, v in d.items()})

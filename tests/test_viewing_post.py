@@ -29,7 +29,7 @@ def test_viewing_written_alongside_the_stream(tmp_path):
         view.log(0.0, "job start")
         for a in range(0, rec.t.size, 777):  # blocks as the planner's sampler emits them
             sl = slice(a, a + 777)
-            w.write(rec.t[sl], rec.q[sl], rec.qd[sl], rec.qdd[sl])
+            w.write(rec.q[sl], rec.qd[sl], rec.qdd[sl])
             view.write(rec.t[sl], rec.q[sl], rec.qd[sl], rec.qdd[sl])
             view.gcode_lines(rec.t[sl], lines[sl])
         for run in rp.runs:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import base64
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +40,55 @@ class JointStream:
     qdd: np.ndarray
 
 
-def _decode(data: bytes) -> JointBatch:
+def _varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        byte = data[pos]  # IndexError past the end: a truncated message
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, pos
+        shift += 7
+        if shift > 63:
+            raise ValueError("a varint longer than 10 bytes")
+
+
+_ARRAYS = {3: "q", 4: "qd", 5: "qdd"}  # field numbers of JOINT_BATCH_PROTO's float64 arrays
+
+
+def _decode_protobuf(data: bytes, names: tuple[str, ...], rate: float) -> JointBatch:
+    """A ``modpkm.JointStreamBatch`` (:data:`~modpkm_cnc.output.mcap_writer.JOINT_BATCH_PROTO`); unknown
+    fields are skipped, and arrays may come packed or not, in parts, as protobuf allows."""
+    view, pos, ints = memoryview(data), 0, {1: 0, 2: 0}
+    parts: dict[str, list] = {name: [] for name in _ARRAYS.values()}
+    while pos < len(data):
+        key, pos = _varint(data, pos)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            ints[number], pos = _varint(data, pos)
+            continue
+        if wire == 2:
+            size, pos = _varint(data, pos)
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+        else:
+            raise ValueError(f"protobuf wire type {wire} at byte {pos}")
+        if pos + size > len(data):
+            raise ValueError("a message cut short")
+        if number in _ARRAYS and wire != 5:
+            parts[_ARRAYS[number]].append(view[pos:pos + size])
+        pos += size
+    first, n, nj = ints[1], ints[2], len(names)
+
+    def arr(key: str) -> np.ndarray:
+        raw = parts[key][0] if len(parts[key]) == 1 else b"".join(parts[key])
+        return np.frombuffer(raw, dtype="<f8").reshape(n, nj)  # ValueError when the count disagrees
+
+    return JointBatch(first, names, np.arange(first, first + n) / rate, arr("q"), arr("qd"), arr("qdd"))
+
+
+def _decode_json(data: bytes) -> JointBatch:
+    """A batch of the JSON encoding of files posted before protobuf (base64 arrays, ``t`` included)."""
     msg = json.loads(data)
     n, names = int(msg["count"]), tuple(msg["joint_names"])
 
@@ -86,12 +134,29 @@ def iter_joint_batches(
     if end is not None:
         kwargs["ending_before"] = max(0, round(end * 1e9))
     check_mcap(path)
+    decoders: dict[int, Callable[[bytes], JointBatch]] = {}
     try:
         with open(path, "rb") as f:
-            for _schema, _channel, message in make_reader(f).iter_messages(topics=[JOINT_TOPIC], **kwargs):
-                yield _decode(message.data)
-    except (OSError, McapError, ValueError, KeyError) as exc:
+            for _schema, channel, message in make_reader(f).iter_messages(topics=[JOINT_TOPIC], **kwargs):
+                if channel.id not in decoders:
+                    decoders[channel.id] = _decoder(channel)
+                yield decoders[channel.id](message.data)
+    except (OSError, McapError, ValueError, KeyError, IndexError, TypeError) as exc:
         raise ModpkmError(f"{path}: not a readable modpkm-cnc joint stream: {exc}") from exc
+
+
+def _decoder(channel) -> Callable[[bytes], JointBatch]:
+    if channel.message_encoding == "json":
+        return _decode_json
+    if channel.message_encoding != "protobuf":
+        raise ValueError(f"message encoding {channel.message_encoding!r}, expected protobuf")
+    names = tuple(json.loads(channel.metadata["joint_names"]))
+    if not (names and all(isinstance(n, str) for n in names)):
+        raise ValueError("the channel's joint_names are not a list of names")
+    rate = float(channel.metadata["servo_rate_hz"])
+    if not rate > 0:
+        raise ValueError(f"servo_rate_hz {rate}, expected a positive rate")
+    return lambda data: _decode_protobuf(data, names, rate)
 
 
 def read_joint_stream(path: str | os.PathLike) -> JointStream:

@@ -2,12 +2,11 @@
 
 Layout (documented in ``docs/post.md``):
 
-- channel ``/joint_stream``, message encoding ``json``, schema ``modpkm.JointStreamBatch``
-  (``jsonschema``, :data:`JOINT_BATCH_SCHEMA`): one message per at most ``batch_size`` consecutive servo
-  samples. The arrays travel as base64 of raw little-endian float64 (``t``: count values in s since the
-  start of the job; ``q``/``qd``/``qdd``: count × joints values, row-major, in joint units, per s, per s²),
-  so that any MCAP or JSON tool decodes a message while the file stays about as small as raw binary.
-  Each message's log time is its first sample's time in ns.
+- channel ``/joint_stream``, message encoding ``protobuf``, schema ``modpkm.JointStreamBatch``
+  (:data:`JOINT_BATCH_PROTO`; the schema data is its ``FileDescriptorSet``): one message per at most
+  ``batch_size`` consecutive servo samples, the arrays as packed little-endian float64 (``q``/``qd``/``qdd``:
+  count × joints values, row-major, in joint units, per s, per s²). Sample k is at k / ``servo_rate_hz``
+  s (channel metadata, with ``joint_names``); a message's log time is its first sample's time in ns.
 - metadata ``modpkm.job`` (program, machine, options, versions) written first and ``modpkm.summary``
   written last, every value JSON-encoded; attachments: the machine file, the G-code program and the
   subroutine files it called (``subroutines/NAME.ngc``), verbatim.
@@ -19,7 +18,6 @@ file is removed and a pre-existing ``path`` is left untouched.
 
 from __future__ import annotations
 
-import binascii
 import json
 import os
 import stat
@@ -45,33 +43,49 @@ BATCH_SIZE = 1000
 # halves it, for files 2-16 % larger (measured on corpus CAM programs; see docs/post.md)
 ZSTD_LEVEL = 1
 
-_F8 = {"type": "string", "contentEncoding": "base64"}
+JOINT_BATCH_PROTO = """\
+syntax = "proto3";
+package modpkm;
 
-JOINT_BATCH_SCHEMA: dict = {
-    "title": JOINT_SCHEMA_NAME,
-    "description": (
-        "Consecutive servo-rate samples of every actuator. Arrays are base64 of little-endian float64; "
-        "q, qd and qdd are row-major count x len(joint_names)."
-    ),
-    "type": "object",
-    "properties": {
-        "timestamp": {
-            "type": "object",
-            "title": "time",
-            "description": "time of the first sample since the start of the job",
-            "properties": {"sec": {"type": "integer", "minimum": 0},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
-        },
-        "first_index": {"type": "integer", "minimum": 0, "description": "index of the first sample"},
-        "count": {"type": "integer", "minimum": 1, "description": "number of samples in this batch"},
-        "joint_names": {"type": "array", "items": {"type": "string"}},
-        "t": {**_F8, "description": "count sample times, s since the start of the job"},
-        "q": {**_F8, "description": "joint positions, mm (prismatic) or deg (revolute)"},
-        "qd": {**_F8, "description": "joint velocities, per s"},
-        "qdd": {**_F8, "description": "joint accelerations, per s^2"},
-    },
-    "required": ["timestamp", "first_index", "count", "joint_names", "t", "q", "qd", "qdd"],
+// Consecutive servo-rate samples of every actuator, in the order of the channel's joint_names.
+message JointStreamBatch {
+  uint64 first_index = 1;  // index k of the first sample: sample k is at k / servo_rate_hz s
+  uint32 count = 2;        // samples in this batch
+  repeated double q = 3;   // count x joints, row-major: mm (prismatic) or deg (revolute)
+  repeated double qd = 4;  // per s
+  repeated double qdd = 5; // per s^2
 }
+"""
+# (name, number, label: 1 optional / 3 repeated, type: 4 uint64 / 13 uint32 / 1 double) of each field
+_FIELDS = (("first_index", 1, 1, 4), ("count", 2, 1, 13), ("q", 3, 3, 1), ("qd", 4, 3, 1), ("qdd", 5, 3, 1))
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append(n & 0x7F | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _pb(number: int, value: int | str | bytes) -> bytes:
+    """One protobuf field: an integer as a varint, text or bytes length-delimited."""
+    if isinstance(value, int):
+        return _varint(number << 3) + _varint(value)
+    raw = value.encode() if isinstance(value, str) else value
+    return _varint(number << 3 | 2) + _varint(len(raw)) + raw
+
+
+def joint_batch_descriptor() -> bytes:
+    """The ``FileDescriptorSet`` of :data:`JOINT_BATCH_PROTO` (the schema data MCAP and Foxglove expect
+    for ``protobuf``), written out by hand: one fixed message does not need protoc or the protobuf
+    package (the tests check it against both)."""
+    fields = b"".join(_pb(2, _pb(1, name) + _pb(3, number) + _pb(4, label) + _pb(5, kind))
+                      for name, number, label, kind in _FIELDS)
+    message = _pb(1, "JointStreamBatch") + fields
+    file = _pb(1, "modpkm/joint_stream_batch.proto") + _pb(2, "modpkm") + _pb(4, message) + _pb(12, "proto3")
+    return _pb(1, file)
 
 
 def file_mode() -> int:
@@ -119,39 +133,32 @@ def temporary_beside(path: str | os.PathLike,
     return target, fd, Path(tmp)
 
 
-def _b64(a: np.ndarray) -> bytes:
-    return binascii.b2a_base64(np.ascontiguousarray(a, dtype="<f8"), newline=False)
-
-
-# A batch message is json.dumps of the documented dict (default separators, keys in this order),
-# written as a bytes template: base64 text needs no JSON escaping, and json.dumps of the four long
-# strings cost twice the base64 encoding itself (tests/test_output_speed.py keeps the dict as the
-# reference).
-_BATCH = (b'{"timestamp": {"sec": %d, "nsec": %d}, "first_index": %d, "count": %d, "joint_names": %s, '
-          b'"t": "%s", "q": "%s", "qd": "%s", "qdd": "%s"}')
-
-
 def joint_batches(
-    first_index: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-    joint_names: Sequence[str], batch_size: int = BATCH_SIZE, *, names_json: bytes | None = None,
+    first_index: int, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, rate: float,
+    batch_size: int = BATCH_SIZE,
 ) -> tuple[list[int], list[bytes], list[int]]:
-    """The ``/joint_stream`` messages of consecutive samples ``first_index`` ... : ``t`` (n,) s,
+    """The ``/joint_stream`` messages of consecutive samples ``first_index`` ... at ``rate`` Hz:
     ``q``/``qd``/``qdd`` (n, joints), as (log times ns, data, sequences) lists; a batch's sequence is its
-    first sample's index (modulo 2**32, the field's range)."""
-    nj, n = len(joint_names), len(t)
+    first sample's index (modulo 2**32, the field's range). The data is what protobuf serialises (a zero
+    first_index left out, as proto3 does), byte for byte (tests/test_mcap.py)."""
+    if np.ndim(q) != 2:
+        raise ValueError(f"q has shape {np.shape(q)}, expected (samples, joints)")
+    n, nj = np.shape(q)
+    arrays = []
     for name, a in (("q", q), ("qd", qd), ("qdd", qdd)):
         if np.shape(a) != (n, nj):
             raise ValueError(f"{name} has shape {np.shape(a)}, expected {(n, nj)}")
-    names = json.dumps(list(joint_names)).encode() if names_json is None else names_json
+        arrays.append(np.ascontiguousarray(a, dtype="<f8"))
+    q, qd, qdd = arrays
     stamps, datas, firsts = [], [], []
     for i in range(0, n, batch_size):
-        sl = slice(i, i + batch_size)
-        ns = round(float(t[i]) * 1e9)
-        count = len(t[sl])
+        count = min(batch_size, n - i)
         index = first_index + i
-        datas.append(_BATCH % (ns // 1_000_000_000, ns % 1_000_000_000, index, count, names,
-                               _b64(t[sl]), _b64(q[sl]), _b64(qd[sl]), _b64(qdd[sl])))
-        stamps.append(ns)
+        size = _varint(8 * count * nj)
+        datas.append(b"".join((b"\x08" + _varint(index) if index else b"", b"\x10", _varint(count),
+                               b"\x1a", size, q[i:i + count], b"\x22", size, qd[i:i + count],
+                               b"\x2a", size, qdd[i:i + count])))
+        stamps.append(round(index / rate * 1e9))
         firsts.append(index & 0xFFFFFFFF)
     return stamps, datas, firsts
 
@@ -165,7 +172,7 @@ class JointStreamWriter:
     """Context manager writing one job to ``path`` (see the module docstring for the layout).
 
     ``joint_names`` fixes the column order of every batch; ``servo_rate`` (Hz) is recorded on the
-    channel. Use ``with JointStreamWriter(...) as w: w.write(t, q, qd, qdd); w.finish(summary)``;
+    channel. Use ``with JointStreamWriter(...) as w: w.write(q, qd, qdd); w.finish(summary)``;
     leaving the block without :meth:`finish` (or by an exception) discards everything. The file goes
     where :func:`output_target` says (never onto one of ``inputs``).
     """
@@ -177,7 +184,7 @@ class JointStreamWriter:
     ) -> None:
         self.path = Path(path)
         self.joint_names = list(joint_names)
-        self._names = json.dumps(self.joint_names).encode()
+        self.servo_rate = float(servo_rate)
         self.batch_size = int(batch_size)
         self.samples = 0
         self._finished = False
@@ -186,11 +193,9 @@ class JointStreamWriter:
         try:
             self._writer = McapWriter(self._file, level=ZSTD_LEVEL)
             self._writer.start(profile=PROFILE, library=f"modpkm-cnc/{_version()}")
-            schema = self._writer.register_schema(
-                JOINT_SCHEMA_NAME, "jsonschema", json.dumps(JOINT_BATCH_SCHEMA).encode()
-            )
+            schema = self._writer.register_schema(JOINT_SCHEMA_NAME, "protobuf", joint_batch_descriptor())
             self._channel = self._writer.register_channel(
-                JOINT_TOPIC, "json", schema,
+                JOINT_TOPIC, "protobuf", schema,
                 metadata={"joint_names": json.dumps(self.joint_names),
                           "servo_rate_hz": repr(float(servo_rate))},
             )
@@ -222,12 +227,11 @@ class JointStreamWriter:
         now = time.time_ns()
         self._writer.add_attachment(create_time=now, log_time=0, name=name, media_type=media_type, data=raw)
 
-    def write(self, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
-        """Append consecutive samples: ``t`` (n,) in s, ``q``/``qd``/``qdd`` (n, joints)."""
-        stamps, datas, firsts = joint_batches(self.samples, t, q, qd, qdd, self.joint_names, self.batch_size,
-                                              names_json=self._names)
+    def write(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> None:
+        """Append the next samples: ``q``/``qd``/``qdd`` (n, joints); sample k is at k / servo_rate s."""
+        stamps, datas, firsts = joint_batches(self.samples, q, qd, qdd, self.servo_rate, self.batch_size)
         self._writer.add_messages(self._channel, stamps, datas, firsts)
-        self.samples += len(t)
+        self.samples += len(q)
 
     @property
     def channel(self) -> int:

@@ -128,7 +128,7 @@ def render(spec: StreamSpec, segment: Segment) -> Rendered:
 
     def emit(k0: int, t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
              poses: np.ndarray | None = None) -> None:
-        builder.add_messages(spec.channel, *joint_batches(k0, t, q, qd, qdd, spec.joint_names))
+        builder.add_messages(spec.channel, *joint_batches(k0, q, qd, qdd, spec.rate))
         view.write(t, q, qd, qdd, poses=poses)
         peaks.add(qd, qdd)
 

@@ -103,7 +103,7 @@ class StandInPipeline:
         q = q + _OFFSET
         qd, qdd = np.gradient(q, 1 / rate, axis=0), np.zeros_like(q)
         with JointStreamWriter(output, info.joint_names, rate, job={"program": program_name}) as w:
-            w.write(t, q, qd, qdd)
+            w.write(q, qd, qdd)
             summary = {"program": program_name, "machine": machine, "samples": len(t),
                        "cycle_time_s": float(t[-1]), "servo_rate_hz": rate}
             w.finish(summary)
