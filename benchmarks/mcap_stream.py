@@ -5,7 +5,7 @@
 Same data for both: a smooth 5-joint stream (position, velocity, acceleration as float64) at 1 kHz.
 
 - **batched** (what ``post`` writes): :class:`~modpkm_cnc.output.JointStreamWriter`, 1000 samples per
-  message as base64 float64 in JSON, zstd chunks; read back with ``read_joint_stream``.
+  message as packed float64 in protobuf, zstd chunks; read back with ``read_joint_stream``.
 - **per-sample JSON** (the baseline of ``notes/mcap.md``): one ``json.dumps`` message per sample
   (``{"t", "q": [...], "qd": [...], "qdd": [...]}``), zstd chunks; read back with ``json.loads`` per
   message into the same arrays.

@@ -251,3 +251,24 @@ def test_bad_shapes_and_bad_places_are_clear(tmp_path):
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
     with pytest.raises(ModpkmError, match="junk.mcap"):
         read_joint_stream(tmp_path / "junk.mcap")
+
+
+def test_a_flipped_bit_is_a_corrupt_file_not_other_numbers(tmp_path):
+    """The chunk CRC (of the uncompressed records) and the attachment CRC are checked on every read."""
+    _, q, qd, qdd = _signals(3000)
+    _write(tmp_path / "a.mcap", [(q, qd, qdd)])
+    data = bytearray((tmp_path / "a.mcap").read_bytes())
+    with open(tmp_path / "a.mcap", "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
+    crc_at = chunk.chunk_start_offset + 9 + 24  # opcode, length, start and end times, uncompressed size
+    bad = bytearray(data)
+    bad[crc_at] ^= 0x01
+    (tmp_path / "chunk.mcap").write_bytes(bad)
+    with pytest.raises(ModpkmError, match="chunk.mcap: corrupt file"):
+        read_joint_stream(tmp_path / "chunk.mcap")
+    bad = bytearray(data)
+    bad[bytes(data).index(b"G0 X1\n") + 3] ^= 0x01  # "G0 X0": the attached program
+    (tmp_path / "att.mcap").write_bytes(bad)
+    with pytest.raises(ModpkmError, match="att.mcap: corrupt file: attachment 'p.ngc'"):
+        read_attachments(tmp_path / "att.mcap")
+    np.testing.assert_array_equal(read_joint_stream(tmp_path / "att.mcap").q, q)  # the stream is intact

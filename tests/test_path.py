@@ -322,6 +322,18 @@ def test_naive_cam_merges_nearly_collinear_points_within_q():
     assert runs(rot)[0].kinds.count("line") == 5  # rotary motion is never merged
 
 
+def test_naive_cam_keeps_inverse_time_moves_and_their_times():
+    """G93: 1/F minutes per move; a merged chain would take only its last move's time (a bug hunt's
+    case: 3 moves of 10 mm at F60 ran in 1 s instead of 3)."""
+    g93 = [feed(i + 1, 10.0 * (i + 1), 0.005 * (i == 1), f=60.0, feed_mode="inverse_time", q_tol=0.01)
+           for i in range(3)]
+    (run,) = runs(g93)
+    assert run.kinds.count("line") == 3
+    s = np.linspace(0.0, run.length, 3001)
+    seconds = np.trapezoid(1.0 / run.speed_limit(s), s)  # at the cap all along: the moves' times add up
+    assert seconds == pytest.approx(3.0, rel=0.02)
+
+
 # -- streaming ---------------------------------------------------------------------------------------
 
 def test_build_path_streams_run_by_run():

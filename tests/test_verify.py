@@ -152,6 +152,19 @@ def test_a_faster_clock_breaks_the_acceleration_limits(tmp_path):
     assert "tool tip on the commanded path" not in failed
 
 
+def test_a_corrupt_chunk_exits_2(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    data = bytearray(posted().read_bytes())
+    with open(posted(), "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    data[chunks[len(chunks) // 2].chunk_start_offset + 9 + 24] ^= 0x10  # its uncompressed CRC
+    (tmp_path / "bad.mcap").write_bytes(data)
+    assert main(["verify", str(tmp_path / "bad.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.mcap: corrupt file" in err and "Traceback" not in err
+
+
 def test_unreadable_input_exits_2(tmp_path, capsys):
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")

@@ -1,16 +1,21 @@
-"""Read back what :mod:`modpkm_cnc.output.mcap_writer` wrote (tests, replay, verification)."""
+"""Read back what :mod:`modpkm_cnc.output.mcap_writer` wrote (tests, replay, verification).
+
+Every chunk read and every attachment is checked against its CRC: a flipped bit in a file is a clear
+error, never a quietly different number (zstd frames carry no checksum of their own here)."""
 
 from __future__ import annotations
 
 import base64
 import json
 import os
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.stream_reader import CRCValidationError
 
 from modpkm_cnc.errors import ModpkmError
 from modpkm_cnc.output.mcap_writer import JOINT_TOPIC
@@ -137,10 +142,13 @@ def iter_joint_batches(
     decoders: dict[int, Callable[[bytes], JointBatch]] = {}
     try:
         with open(path, "rb") as f:
-            for _schema, channel, message in make_reader(f).iter_messages(topics=[JOINT_TOPIC], **kwargs):
+            reader = make_reader(f, validate_crcs=True)
+            for _schema, channel, message in reader.iter_messages(topics=[JOINT_TOPIC], **kwargs):
                 if channel.id not in decoders:
                     decoders[channel.id] = _decoder(channel)
                 yield decoders[channel.id](message.data)
+    except CRCValidationError as exc:
+        raise ModpkmError(f"{path}: corrupt file: {exc} (the data is not what was written)") from exc
     except (OSError, McapError, ValueError, KeyError, IndexError, TypeError) as exc:
         raise ModpkmError(f"{path}: not a readable modpkm-cnc joint stream: {exc}") from exc
 
@@ -194,10 +202,20 @@ def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, object]]:
 
 
 def read_attachments(path: str | os.PathLike) -> dict[str, tuple[str, bytes]]:
-    """Attachments by name: (media type, data)."""
+    """Attachments by name: (media type, data), each checked against its CRC."""
     check_mcap(path)
     try:
         with open(path, "rb") as f:
-            return {a.name: (a.media_type, bytes(a.data)) for a in make_reader(f).iter_attachments()}
+            reader = make_reader(f)
+            out = {a.name: (a.media_type, bytes(a.data)) for a in reader.iter_attachments()}
+            summary = reader.get_summary()
+            for index in summary.attachment_indexes if summary else ():
+                f.seek(index.offset)
+                record = f.read(index.length)
+                stored = int.from_bytes(record[-4:], "little")
+                if stored and zlib.crc32(record[9:-4]) != stored:  # 0: no CRC written
+                    raise ModpkmError(f"{path}: corrupt file: attachment {index.name!r} does not match "
+                                      "its CRC (the data is not what was written)")
+            return out
     except (OSError, McapError) as exc:
         raise ModpkmError(f"{path}: not a readable MCAP file: {exc}") from exc

@@ -92,8 +92,11 @@ def merge_naive_cam(moves: Iterable[Move], start: Sequence[float]) -> Iterator[M
 
 def _linkable(chain: list[Move], start: tuple[float, ...], mv: Move) -> bool:
     last = chain[-1]
+    # inverse time (G93) gives each move its own duration: merged, the chain would take only the last
+    # move's time over the whole length
     if (len(chain) >= _NAIVE_CAM_MAX or mv.end[3:] != last.end[3:] or mv.feed != last.feed
-            or mv.feed_mode != last.feed_mode or mv.tool_offset != last.tool_offset
+            or mv.feed_mode != last.feed_mode or mv.feed_mode == "inverse_time"
+            or mv.tool_offset != last.tool_offset
             or mv.q_tol != last.q_tol or mv.p_tol != last.p_tol):
         return False
     # Plain floats: CAM chains are a few points long, where numpy's per-call cost is most of the work.
