@@ -133,3 +133,43 @@ def test_verify_measures_the_tip_speed_of_the_tool_in_use(tmp_path, length):
     result = verify(out)
     (feed,) = [c for c in result.checks if c.name == "tool-tip speed / programmed feed"]
     assert result.ok and 0.99 < feed.value <= 1.0
+
+
+# A longer tool (G43.1 Z50) while B turns: the machine file's tip and the tool in use move differently.
+TILTING = """G21 G90 G64 P0.01
+G0 X0 Y0 Z10 A0 B0
+G43.1 Z50
+G1 X10 Y0 Z10 A0 B20 F600
+G1 X0 Y0 Z10 A0 B0 F600
+G49
+M2
+"""
+
+
+def test_plot_and_view_show_the_tip_of_the_tool_in_use(tmp_path):
+    import json
+
+    from test_verify_support import posted as post_once
+
+    from modpkm_cnc.output.plot import figure
+    from modpkm_cnc.output.verify import replay
+    from modpkm_cnc.output.viewing import TOOL_POSE_TOPIC, add_viewing
+
+    out = post_once("biglide5", TILTING)
+    rp = replay(out)
+    panel = figure(rp).axes[3]
+    speed, feed = (np.asarray(line.get_ydata(), float) for line in panel.lines[:2])  # mm/min
+    cut = np.isfinite(feed) & (feed > 0)
+    assert speed[cut].max() <= 600.0 * (1 + 1e-3)  # the machine file's tip would run 2.7 times that
+    assert speed[cut].max() > 590.0
+
+    def tool_poses(path):
+        with open(path, "rb") as f:
+            return {m.log_time: json.loads(m.data)["pose"]["position"]
+                    for _, c, m in make_reader(f).iter_messages(topics=[TOOL_POSE_TOPIC])}
+
+    add_viewing(out, tmp_path / "view.mcap")
+    mine, posts = tool_poses(tmp_path / "view.mcap"), tool_poses(out)
+    assert mine.keys() == posts.keys() and len(mine) > 50
+    worst = max(abs(mine[k][c] - posts[k][c]) for k in mine for c in "xyz")
+    assert worst < 1e-8  # m: the same tip as post's, to the JSON's nm

@@ -325,3 +325,76 @@ def test_the_called_subroutine_files_travel_with_the_stream(tmp_path, monkeypatc
     rec = load(out)
     old = dataclasses.replace(rec, subroutines={})
     assert [r.length for r in rebuild_runs(old)] == [r.length for r in rebuild_runs(rec)]
+
+
+# -- the stream must carry the program out, with rates that are the motion's -----------------------
+
+
+def _with_peaks(summary: dict, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, rate: float) -> dict:
+    """The summary edited to agree with a changed stream (so that only the checks of the motion see it)."""
+    summary["samples"] = len(q)
+    summary["cycle_time_s"] = (len(q) - 1) / rate
+    for j, a in enumerate(summary["actuators"]):
+        a["velocity"], a["acceleration"] = float(np.abs(qd[:, j]).max()), float(np.abs(qdd[:, j]).max())
+    return summary
+
+
+@pytest.mark.parametrize("change", ["cut", "frozen"])
+def test_a_stream_that_does_not_finish_the_program_fails(tmp_path, change):
+    rec = load(posted())
+    n = len(rec.t) * 2 // 3 if change == "cut" else len(rec.t)
+    q = rec.q[:n].copy() if change == "cut" else np.broadcast_to(rec.q[0], rec.q.shape).copy()
+    qd = rec.qd[:n].copy() if change == "cut" else np.zeros_like(rec.qd)
+    qdd = rec.qdd[:n].copy() if change == "cut" else np.zeros_like(rec.qdd)
+    bad = rewrite(posted(), tmp_path / f"{change}.mcap", stream=lambda s: (s[0][:n], q, qd, qdd),
+                  metadata=lambda name, d: _with_peaks(d, q, qd, qdd, rec.servo_rate)
+                  if name == "modpkm.summary" else d)
+    result = verify(bad)
+    assert "the stream carries out every run in order, to its end, at rest" in _failed(result)
+    assert "metadata agrees with the machine file and the stream" not in _failed(result)  # edited to agree
+
+
+@pytest.mark.parametrize("change", ["velocity", "acceleration"])
+def test_recorded_rates_must_be_those_of_the_motion(tmp_path, change):
+    def edit(s):
+        t, q, qd, qdd = s
+        if change == "velocity":
+            qd[1000:1400] *= -1.0  # the same speeds backwards: the peaks do not change
+        else:
+            qdd[1000:1400] = 0.0
+        return t, q, qd, qdd
+
+    failed = _failed(verify(rewrite(posted(), tmp_path / f"{change}.mcap", stream=edit)))
+    assert f"{change.replace('velocity', 'velocities').replace('acceleration', 'accelerations')} along the " \
+        "commanded path" in failed
+    assert "tool tip on the commanded path" not in failed
+
+
+def test_a_tool_move_listed_where_no_tool_changes_fails(tmp_path):
+    """A detour inside a listed interval would escape the path check: the interval must be a tool change."""
+    rec = load(posted())
+    k0, k1 = 1200, 1300
+    t0, t1 = float(rec.t[k0]), float(rec.t[k1])
+
+    def detour(s):
+        t, q, qd, qdd = s
+        q[k0 + 50, 0] += 0.3
+        return t, q, qd, qdd
+
+    def listed(name, d):
+        if name == "modpkm.summary":
+            d["tool_moves"] = [[t0, t1, 7]]
+        return d
+
+    result = verify(rewrite(posted(), tmp_path / "listed.mcap", stream=detour, metadata=listed))
+    check = next(c for c in result.checks if c.name == "tool-length moves are joint lines between rests")
+    assert not check.ok and "not between two runs whose tool length offsets differ" in check.detail
+
+
+def test_a_long_step_over_a_faster_piece_is_judged_by_its_feed(tmp_path):
+    """At 2 Hz one step goes over the whole fast middle move: its chord speed is far above the slow feeds
+    at both ends, and legitimately so."""
+    out = posted("biglide3", "G21 G90 G64 P0.01\nG0 X0 Y0 Z0\nG1 X2 F120\nG1 X12 F6000\nG1 X14 F120\nM2\n",
+                 servo_rate=2.0)
+    result = verify(out)
+    assert result.ok, result.table()

@@ -38,12 +38,11 @@ def figure(rp: Replayed, verdict: Verification | None = None):
     vel[:-1] = np.diff(q, axis=0) * rate
     acc = np.zeros_like(q)
     acc[1:-1] = (q[2:] - 2.0 * q[1:-1] + q[:-2]) * rate**2
-    lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
-    tip = rp.poses[:, lin]
-    speed = np.concatenate([[0.0], np.linalg.norm(np.diff(tip, axis=0), axis=1) * rate])
+    step = np.linalg.norm(rp.tip_steps(), axis=1)  # of the tool in use (G43): what the feed is for
+    speed = np.concatenate([[0.0], step * rate])
     override = float(rec.job.get("options", {}).get("feed_override", 1.0))
     feed = rp.pmap.tip_feed(rp.located, override)
-    travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(tip, axis=0), axis=1))])
+    travelled = np.concatenate([[0.0], np.cumsum(step)])
 
     fig = Figure(figsize=(16, 15), dpi=100, layout="constrained")
     axes = fig.subplots(5, 1)

@@ -36,6 +36,7 @@ ANGLE_BOUND = 1e-3    # deg
 TIME_BOUND = 1e-9     # s: sample k must be at k / servo_rate
 LIMIT_SLACK = 1e-9    # relative slack on the machine limits (round-off of the differences)
 FEED_SLACK = 1e-3     # relative: the planner keeps 2e-4 below the programmed feed
+RATE_BOUND = 1e-6     # of the limits: recorded q̇, q̈ against those of the motion along the path
 _GRID = 0.2           # mm (or deg) between the dense path points that seed the nearest-point search
 _SEARCH = 1.0         # mm: beyond this a pose is off the path anyway and its nearest pass is not searched
 _ROTARY = ("A", "B", "C")
@@ -521,31 +522,103 @@ def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap)
         out.append(Check("tool orientation on the commanded path", float(ang[i]), ANGLE_BOUND, "deg",
                          bool(ang[i] <= ANGLE_BOUND), _at(rec, i)))
     if len(poses) > 1:
-        # The real tip is off·u below the machine file's (G43 along the tool axis u): between two samples
-        # of one run its step is that of the forward kinematics less off·Δu.
-        step = np.diff(poses[:, lin], axis=0)
-        if pmap.runs:
-            run = loc.run
-            same = (run[1:] == run[:-1]) & (run[:-1] >= 0)
-            off = np.where(same, pmap.offsets[np.maximum(run[:-1], 0)], 0.0)
-            u = _tool_axis(poses, mach.axes)[:, ["XYZ".index(mach.axes[c]) for c in lin]]
-            step -= off[:, None] * np.diff(u, axis=0)
-        speed = np.linalg.norm(step, axis=1) * rec.servo_rate
+        speed = np.linalg.norm(tip_steps(poses, loc, pmap), axis=1) * rec.servo_rate
         override = float(rec.job.get("options", {}).get("feed_override", 1.0))
         cap = pmap.tip_feed(loc, override)
         allowed = np.maximum(cap[1:], cap[:-1])  # a feed may change at a piece boundary inside a step
+        if pmap.runs:  # a long step (low servo rates) may go over pieces of other feeds, or a stop
+            allowed = np.maximum(allowed, _between_feed(pmap, loc, override))
         fast = np.flatnonzero(speed > allowed * (1.0 + FEED_SLACK))
         if fast.size:  # the nearest pass may be another one over the same points (a rapid over a feed)
-            allowed[fast] = np.maximum(_any_pass_feed(pmap, poses[fast], override),
-                                       _any_pass_feed(pmap, poses[fast + 1], override))
+            passes = np.maximum(_any_pass_feed(pmap, poses[fast], override),
+                                _any_pass_feed(pmap, poses[fast + 1], override))
+            allowed[fast] = np.maximum(allowed[fast], passes)
         ratio = np.where(speed > 1e-6, speed / np.where(allowed > 0, allowed, 1e-300), 0.0)
         ratio[tool_move[1:] | tool_move[:-1]] = 0.0
         i = int(np.argmax(ratio))
         out.append(Check("tool-tip speed / programmed feed", float(ratio[i]), 1.0 + FEED_SLACK, "",
                          bool(ratio[i] <= 1.0 + FEED_SLACK), _at(rec, i),
                          f"{speed[i]:.4g} mm/s at a feed of {allowed[i] * 60:.6g} mm/min"))
-    out.append(_tool_move_check(rec))
+    reached, order = _run_order(rec, poses, pmap)
+    out.append(order)
+    out.append(_tool_move_check(rec, pmap, reached) if order.ok else
+               Check("tool-length moves are joint lines between rests", np.inf, 1e-6, "mm", False, "",
+                     "not checked: the runs are not carried out in order"))
     return out
+
+
+def _rate_residuals(mach: Machine, pmap: PathMap, run: np.ndarray, s: np.ndarray, qd: np.ndarray,
+                    qdd: np.ndarray, tooled: dict[float, Machine]) -> tuple[np.ndarray, np.ndarray]:
+    """For samples with rates ``qd``, ``qdd`` (n, nj) at path points (``run``, ``s``) (n,): how far
+    (relative to the limits, the worse joint) q̇ is from q'(s)·ṡ with ṡ ≥ 0, and q̈ from
+    q''(s)·ṡ² + q'(s)·s̈, for the ṡ, s̈ that fit best, q' and q'' being the derivatives of the run's
+    joint path (its tool length offset included) there."""
+    vel, acc = np.zeros(run.size), np.zeros(run.size)
+    for i, r in enumerate(pmap.runs):
+        sel = np.flatnonzero(run == i)
+        if not sel.size:
+            continue
+        off = float(pmap.offsets[i])
+        if off not in tooled:
+            tooled[off] = mach.with_tool_length(mach.tool_length + off)
+        x = s[sel]
+        _, d1, d2 = tooled[off].inverse_derivatives(r.evaluate(x) + pmap.origin, r.evaluate(x, 1),
+                                                    r.evaluate(x, 2), check=False)
+        norm2 = np.einsum("ij,ij->i", d1, d1)
+        inv = np.where(norm2 > 1e-300, 1.0 / np.where(norm2 > 1e-300, norm2, 1.0), 0.0)
+        sd = np.einsum("ij,ij->i", d1, qd[sel]) * inv
+        rest = qdd[sel] - d2 * (sd * sd)[:, None]
+        sdd = np.einsum("ij,ij->i", d1, rest) * inv
+        vel[sel] = (np.abs(qd[sel] - d1 * np.maximum(sd, 0.0)[:, None]) / mach.vmax).max(axis=1)
+        acc[sel] = (np.abs(rest - d1 * sdd[:, None]) / mach.amax).max(axis=1)  # ṡ < 0 fits as 0 above
+    return vel, acc
+
+
+def _rate_checks(rec: Recording, loc: Located, pmap: PathMap, poses: np.ndarray) -> list[Check]:
+    """The recorded q̇ and q̈ are those of the motion along the commanded path (a controller takes them
+    as feed-forward): q̇ = q'(s)·ṡ and q̈ = q''(s)·ṡ² + q'(s)·s̈, within RATE_BOUND of the limits. Where
+    the path passes a place more than once, a sample may be on any of the passes there."""
+    mach, tooled = rec.machine, {}
+    idx = np.flatnonzero(~_tool_move_mask(rec) & (loc.run >= 0))  # tool moves: joint lines, checked apart
+    vel, acc = np.zeros(rec.t.size), np.zeros(rec.t.size)
+    vel[idx], acc[idx] = _rate_residuals(mach, pmap, loc.run[idx], loc.s[idx], rec.qd[idx], rec.qdd[idx],
+                                         tooled)
+    bad = np.flatnonzero((vel > RATE_BOUND) | (acc > RATE_BOUND))
+    if bad.size:  # another pass over the same points may fit
+        owner, cand = pmap.candidates(poses[bad], TIP_BOUND)
+        near = np.linalg.norm(cand.error * pmap.w, axis=1) <= TIP_BOUND
+        owner = owner[near]
+        cv, ca = _rate_residuals(mach, pmap, cand.run[near], cand.s[near], rec.qd[bad][owner],
+                                 rec.qdd[bad][owner], tooled)
+        best = np.full(bad.size, np.inf)
+        np.minimum.at(best, owner, np.maximum(cv, ca))
+        fits = bad[best <= RATE_BOUND]
+        vel[fits] = acc[fits] = 0.0
+    out = []
+    for name, res in (("velocities along the commanded path", vel),
+                      ("accelerations along the commanded path", acc)):
+        i = int(np.argmax(res)) if res.size else 0
+        v = float(res[i]) if res.size else 0.0
+        out.append(Check(name, v, RATE_BOUND, "of the limit", v <= RATE_BOUND, _at(rec, i),
+                         "recorded rates against the joint path's derivatives at the sample"))
+    return out
+
+
+def tip_steps(poses: np.ndarray, loc: Located, pmap: PathMap) -> np.ndarray:
+    """(n - 1, 3) steps of the tip of the tool in use between consecutive samples, mm. That tip is off·u
+    below the machine file's (G43 along the tool axis u): between two samples of one run its step is
+    that of the forward kinematics less off·Δu; other steps (tool moves) are the forward kinematics'."""
+    axes = pmap.axes
+    lin = [c for c, a in enumerate(axes) if a in "XYZ"]
+    step = np.diff(poses[:, lin], axis=0)
+    if pmap.runs:
+        run = loc.run
+        same = (run[1:] == run[:-1]) & (run[:-1] >= 0)
+        off = np.where(same, pmap.offsets[np.maximum(run[:-1], 0)], 0.0)
+        if np.any(off != 0.0):
+            u = _tool_axis(poses, axes)[:, ["XYZ".index(axes[c]) for c in lin]]
+            step -= off[:, None] * np.diff(u, axis=0)
+    return step
 
 
 def _tool_move_mask(rec: Recording) -> np.ndarray:
@@ -556,21 +629,121 @@ def _tool_move_mask(rec: Recording) -> np.ndarray:
     return mask
 
 
-def _tool_move_check(rec: Recording) -> Check:
-    """Each tool-length move must be what post says it is: a straight line in joint space between two
-    rests, so that listing an interval there cannot hide a detour from the path check."""
+def _first_near(poses: np.ndarray, reach: np.ndarray, target: np.ndarray, w: np.ndarray,
+                k: int) -> tuple[int | None, float]:
+    """First sample from ``k`` on whose pose is within TIP_BOUND + its ``reach`` of ``target`` (weighted
+    mm), and the nearest approach when there is none. Looks in doubling blocks: the stream usually
+    gets there soon, and a scan of every sample per run would be quadratic."""
+    size, best = 64, np.inf
+    while k < len(poses):
+        stop = min(len(poses), k + size)
+        d = np.linalg.norm((poses[k:stop] - target) * w, axis=1)
+        hit = np.flatnonzero(d <= TIP_BOUND + reach[k:stop])
+        if hit.size:
+            return k + int(hit[0]), 0.0
+        best = min(best, float(d.min()))
+        k, size = stop, size * 2
+    return None, best
+
+
+def _run_order(rec: Recording, poses: np.ndarray, pmap: PathMap) -> tuple[list[tuple[int, int]], Check]:
+    """Where the stream carries out each run: the samples (k_start, k_end) where it passes, in order, the
+    run's start and then its end (and its middle first, for a run that ends where it starts), and the
+    check that it does so for every run and ends at rest at the last one's end. A sample passes a pose
+    within TIP_BOUND plus the larger of its steps to its neighbours: between two samples the tool may
+    go through it (at low servo rates the steps are long)."""
+    name = "the stream carries out every run in order, to its end, at rest"
+    w = pmap.w
+    step = np.linalg.norm(np.diff(poses, axis=0) * w, axis=1)
+    reach = 2.0 * np.maximum(np.concatenate([[0.0], step]), np.concatenate([step, [0.0]]))
+    reached: list[tuple[int, int]] = []
+    k = 0
+    for i, run in enumerate(pmap.runs):
+        ends = pmap.pose(i, np.array([0.0, 0.5 * run.length, run.length]))
+        marks = [(0.0, "start", ends[0])]
+        if np.linalg.norm((ends[2] - ends[0]) * w) <= 2 * TIP_BOUND:  # a closed run: it must go round
+            marks.append((0.5, "middle", ends[1]))
+        marks.append((1.0, "end", ends[2]))
+        start = k
+        for _, what, target in marks:
+            hit, nearest = _first_near(poses, reach, target, w, k)
+            if hit is None:
+                line = int(run.lines[0] if what == "start" else run.lines[-1])
+                return reached, Check(name, nearest, TIP_BOUND, "mm", False, f"line {line}",
+                                      f"run {i + 1} of {len(pmap.runs)}: the stream never passes its {what} "
+                                      f"after {_at(rec, k) or 'its start'} (nearest {nearest:.4g} mm)")
+            k = hit
+            if what == "start":
+                start = k
+        reached.append((start, k))
+    final = pmap.pose(len(pmap.runs) - 1, np.array([pmap.runs[-1].length]))[0] if pmap.runs else rec.origin
+    off = float(np.linalg.norm((poses[-1] - final) * w)) if len(poses) else 0.0
+    ends = [rec.qd[:1], rec.qd[-1:], rec.qdd[-1:]]  # starts at rest (accelerating away), ends at rest
+    moving = float(np.max(np.abs(np.concatenate(ends)), initial=0.0))
+    ok = off <= TIP_BOUND and moving == 0.0
+    rest = "" if moving == 0.0 else f"; not at rest at both ends (|q̇|, |q̈| up to {moving:.4g})"
+    return reached, Check(name, off, TIP_BOUND, "mm", ok, _at(rec, len(poses) - 1),
+                          f"{len(pmap.runs)} runs; the last sample is {off:.4g} mm from the end{rest}")
+
+
+def _tool_move_check(rec: Recording, pmap: PathMap, reached: list[tuple[int, int]]) -> Check:
+    """Each tool-length move must be what post says it is, so that listing an interval there cannot hide
+    a detour from the path check: between the end of a run and the start of the next one, whose tool
+    length offsets differ, a straight line in joint space from the rest at one to the rest at the other,
+    gone along once."""
+    name = "tool-length moves are joint lines between rests"
     worst, where, moves = 0.0, "", rec.summary.get("tool_moves", ())
     for t0, t1, line in moves:
-        seg = rec.q[(rec.t > float(t0)) & (rec.t < float(t1))]
-        if len(seg) < 3:  # two samples or fewer always lie on a line (and the limit checks see them)
+        inside = np.flatnonzero((rec.t > float(t0)) & (rec.t < float(t1)))
+        if not inside.size:
             continue
-        q0, d = seg[0], seg[-1] - seg[0]
+        a, b = int(inside[0]), int(inside[-1])
+        # after run i reached its end, before run i + 1 reached its own (its start is found a step early,
+        # inside the move, where the samples come within reach of it)
+        gap = [i for i in range(len(reached) - 1) if reached[i][1] <= a and b <= reached[i + 1][1]]
+        if not gap or pmap.offsets[gap[0]] == pmap.offsets[gap[0] + 1]:
+            return Check(name, np.inf, 1e-6, "mm", False, f"line {line}, t = {t0:.4f} .. {t1:.4f} s",
+                         "not between two runs whose tool length offsets differ")
+        i = gap[0]
+        q0, q1 = (rec.machine.with_tool_length(rec.machine.tool_length + pmap.offsets[j]).inverse(
+            pmap.runs[j].evaluate(np.array([s_at])) + pmap.origin, check=False)[0]
+            for j, s_at in ((i, pmap.runs[i].length), (i + 1, 0.0)))  # the rests at both ends
+        seg, d = rec.q[inside], q1 - q0
         u = (seg - q0) @ d / max(float(d @ d), 1e-300)
         off = float(np.max(np.linalg.norm(seg - q0 - u[:, None] * d, axis=1)))
+        length = float(np.linalg.norm(d))  # gone along once, from one rest to the other
+        off = max(off, float(np.max(-np.diff(u), initial=0.0)) * length,
+                  float(max(-u.min(), u.max() - 1.0, 0.0)) * length)
+        unit = d / max(length, 1e-300)  # the recorded rates go along the line too
+        for rates, limit in ((rec.qd[inside], rec.machine.vmax), (rec.qdd[inside], rec.machine.amax)):
+            across = float(np.max(np.abs(rates - np.outer(rates @ unit, unit)) / limit))
+            if across > RATE_BOUND:
+                return Check(name, np.inf, 1e-6, "mm", False, f"line {line}, t = {t0:.4f} .. {t1:.4f} s",
+                             f"its recorded rates leave the line ({across:.3g} of the limits)")
         if off > worst:
             worst, where = off, f"line {line}, t = {t0:.4f} .. {t1:.4f} s"
-    return Check("tool-length moves are joint lines between rests", worst, 1e-6, "mm", worst <= 1e-6, where,
-                 f"{len(moves)} move(s)")
+    return Check(name, worst, 1e-6, "mm", worst <= 1e-6, where, f"{len(moves)} move(s)")
+
+
+def _between_feed(pmap: PathMap, loc: Located, override: float) -> np.ndarray:
+    """Per step between consecutive samples, the largest tip feed of the pieces strictly between theirs
+    (0 when both are on one piece; inf across runs: a stop lies between, where no one feed holds)."""
+    run, s = loc.run, loc.s
+    out = np.where((run[1:] != run[:-1]) | (run[1:] < 0), np.inf, 0.0)
+    for i, r in enumerate(pmap.runs):
+        steps = np.flatnonzero((run[:-1] == i) & (run[1:] == i))
+        if not steps.size or r.n_pieces == 1:
+            continue
+        piece = r.piece_index(s)
+        a, b = np.minimum(piece[steps], piece[steps + 1]), np.maximum(piece[steps], piece[steps + 1])
+        long = b - a > 1
+        if not long.any():
+            continue
+        mid = 0.5 * (r.breaks[:-1] + r.breaks[1:])
+        feed = r.speed_limit(mid) * np.linalg.norm(r.evaluate(mid, 1)[:, list(r.tip_cols)], axis=1) * override
+        top = np.array([feed[lo + 1:hi].max() for lo, hi in zip(a[long], b[long], strict=True)])
+        out[steps[long]] = top
+    return out
 
 
 def _any_pass_feed(pmap: PathMap, poses: np.ndarray, override: float) -> np.ndarray:
@@ -594,6 +767,23 @@ class Replayed:
     located: Located
     pmap: PathMap
 
+    def tip_steps(self) -> np.ndarray:
+        """(n - 1, 3) steps of the tip of the tool in use between consecutive samples (:func:`tip_steps`)."""
+        return tip_steps(self.poses, self.located, self.pmap)
+
+    def tips(self) -> np.ndarray:
+        """Poses (n, naxes) of the tool in use: the machine file's tool tip moved back along the tool
+        axis u by the tool length offset (G43) of the run each sample is on, i.e. the programmed tip."""
+        run = self.located.run
+        off = np.where(run >= 0, self.pmap.offsets[np.maximum(run, 0)] if self.runs else 0.0, 0.0)
+        out = self.poses.copy()
+        if np.any(off != 0.0):
+            axes = self.rec.machine.axes
+            lin = [c for c, a in enumerate(axes) if a in "XYZ"]
+            u = _tool_axis(self.poses, axes)[:, ["XYZ".index(axes[c]) for c in lin]]
+            out[:, lin] -= off[:, None] * u
+        return out
+
 
 def replay(path: str | os.PathLike) -> Replayed:
     """Load a posted file, rebuild its path and the tool pose of every sample."""
@@ -607,7 +797,9 @@ def check(rp: Replayed) -> Verification:
     """Every check of a replayed recording."""
     rec = rp.rec
     checks = (_metadata_checks(rec) + _time_checks(rec) + _limit_checks(rec)
-              + _path_checks(rec, rp.poses, rp.located, rp.pmap) + _conditioning_checks(rec, rp.poses))
+              + _path_checks(rec, rp.poses, rp.located, rp.pmap)
+              + (_rate_checks(rec, rp.located, rp.pmap, rp.poses) if rp.runs else [])
+              + _conditioning_checks(rec, rp.poses))
     duration = float(rec.t[-1] - rec.t[0]) if rec.t.size else 0.0
     return Verification(rec.path, int(rec.t.size), duration, tuple(checks))
 

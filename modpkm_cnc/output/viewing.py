@@ -302,8 +302,9 @@ def write_viewing(writer: McapWriter | Writer, machine, t: np.ndarray, q: np.nda
 
 def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float = VIEW_RATE) -> Path:
     """Copy the posted file ``src`` to ``dst`` (atomically) with the viewing channels added: tool poses by
-    seeded forward kinematics, the G-code line of every sample from the rebuilt path, the commanded
-    path as drawn. Every record of ``src`` is kept as it was."""
+    seeded forward kinematics (the tip of the tool in use, G43 included), the G-code line of every
+    sample from the rebuilt path, the commanded path as drawn. Every record of ``src`` is kept as it
+    was."""
     from modpkm_cnc.output.export import atomic_write
     from modpkm_cnc.output.mcap_writer import ZSTD_LEVEL
     from modpkm_cnc.output.verify import replay
@@ -323,7 +324,7 @@ def add_viewing(src: str | os.PathLike, dst: str | os.PathLike, *, rate: float =
             writer = McapWriter(f_out, level=ZSTD_LEVEL)  # as post writes its files
             writer.start(profile=header.profile, library=header.library)
             _copy_messages(reader, writer)
-            write_viewing(writer, rec.machine, rec.t, rec.q, rec.qd, rec.qdd, poses=rp.poses, lines=lines,
+            write_viewing(writer, rec.machine, rec.t, rec.q, rec.qd, rec.qdd, poses=rp.tips(), lines=lines,
                           path=np.concatenate(commanded) if commanded else None, program=rec.program_name,
                           source_lines=rec.program.splitlines(), servo_rate=rec.servo_rate, rate=rate)
             for m in reader.iter_metadata():
