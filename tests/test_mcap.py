@@ -216,6 +216,20 @@ def test_time_window_read_uses_log_times(tmp_path):
     assert len(got) == 1000
 
 
+@pytest.mark.parametrize("batch", [700, 1000])
+def test_time_window_holds_every_sample_in_it(tmp_path, batch):
+    """Batches begun before the window's start are found too (a bug hunt's case: [2.5, 3.0) s of a
+    stream cut at 2.172 and 3.172 s gave nothing)."""
+    path = tmp_path / "out.mcap"
+    t, q, qd, qdd = _signals(10_000)
+    _write(path, [(q[:172], qd[:172], qdd[:172]), (q[172:], qd[172:], qdd[172:])], batch_size=batch)
+    for start, end in ((2.5, 3.0), (0.0, 0.001), (9.9985, 20.0), (2.172, 2.173)):
+        got = np.concatenate([b.t for b in iter_joint_batches(path, start=start, end=end)])
+        inside = t[(t >= start) & (t < end)]
+        assert set(inside) <= set(got) and inside.size > 0
+        assert got.min() > start - batch / 1000.0 and got.max() < end + batch / 1000.0
+
+
 def test_failure_inside_the_block_leaves_nothing_and_keeps_an_old_file(tmp_path):
     path = tmp_path / "out.mcap"
     path.write_bytes(b"old")

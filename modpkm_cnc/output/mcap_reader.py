@@ -131,14 +131,14 @@ def check_mcap(path: str | os.PathLike) -> None:
 def iter_joint_batches(
     path: str | os.PathLike, *, start: float | None = None, end: float | None = None
 ) -> Iterator[JointBatch]:
-    """Batches in time order; ``start``/``end`` (s) select the messages whose first sample is in
-    [start, end) through the chunk index (a batch may begin before ``start`` by up to its length)."""
+    """Batches in time order; with ``start``/``end`` (s), those holding a sample in [start, end), found
+    through the chunk index (looking back :data:`LOOK_BACK` samples for a batch begun before ``start``)."""
+    check_mcap(path)
     kwargs = {}
     if start is not None:
-        kwargs["starting_at"] = max(0, round(start * 1e9))
+        kwargs["starting_at"] = max(0, round((start - LOOK_BACK / _servo_rate(path)) * 1e9))
     if end is not None:
         kwargs["ending_before"] = max(0, round(end * 1e9))
-    check_mcap(path)
     decoders: dict[int, Callable[[bytes], JointBatch]] = {}
     try:
         with open(path, "rb") as f:
@@ -146,11 +146,28 @@ def iter_joint_batches(
             for _schema, channel, message in reader.iter_messages(topics=[JOINT_TOPIC], **kwargs):
                 if channel.id not in decoders:
                     decoders[channel.id] = _decoder(channel)
-                yield decoders[channel.id](message.data)
+                batch = decoders[channel.id](message.data)
+                if start is None or (batch.t.size and batch.t[-1] >= start):
+                    yield batch
     except CRCValidationError as exc:
         raise ModpkmError(f"{path}: corrupt file: {exc} (the data is not what was written)") from exc
     except (OSError, McapError, ValueError, KeyError, IndexError, TypeError) as exc:
         raise ModpkmError(f"{path}: not a readable modpkm-cnc joint stream: {exc}") from exc
+
+
+LOOK_BACK = 10_000  # samples: the longest batch a time window looks back for (post writes 1000)
+
+
+def _servo_rate(path: str | os.PathLike) -> float:
+    """The joint stream channel's servo rate (Hz), or inf when the file does not say (no look-back)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        (channel,) = [c for c in summary.channels.values() if c.topic == JOINT_TOPIC] if summary else [None]
+        rate = float(channel.metadata["servo_rate_hz"])
+    except (OSError, McapError, ValueError, KeyError, TypeError, AttributeError):
+        return np.inf
+    return rate if rate > 0 else np.inf
 
 
 def _decoder(channel) -> Callable[[bytes], JointBatch]:
