@@ -3,6 +3,8 @@ kinematics stays within the tolerance of the commanded path and keeps the timing
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_verify_support import THREE_AXIS, posted
@@ -95,3 +97,104 @@ def test_the_header_says_how_far_the_tip_leaves_the_path_when_the_samples_are_to
     header = sparse.text.splitlines()[2]
     assert f"leaves the path by up to {sparse.deviation:.4g} mm" in header and "stays within" not in header
     assert "stays within 0.01 mm" in joint_gcode(load(posted()), 0.01).text.splitlines()[2]
+
+
+TOOL5 = """G21 G90 G64 P0.01
+G0 X0 Y0 Z10 A0 B0
+G1 A10 B15 F2000
+G1 X10 Y5 F1000
+G43.1 Z20
+G1 X20 Y0 F1000
+G4 P0.2
+G49
+G1 X0 Y0 A0 B0 F1500
+M2
+"""
+
+HOLDS = """G21 G90 G64 P0.01
+G0 X0 Y0 Z5
+G1 X10 F1200
+G4 P0.3
+G1 Y10
+G4 P0.25
+G0 Z10
+G1 X0 Y0 F600
+M2
+"""
+
+
+def _brute_force_deviation(rec, keep, intervals=64):
+    """Reference: the worst tip distance from the commanded path of the FK of every exported straight
+    joint-space segment at ``intervals`` + 1 points, leaving out the segments inside a recorded
+    tool-length move (joint lines by design)."""
+    from modpkm_cnc.output.verify import rebuild_runs, tool_poses
+
+    mach = rec.machine
+    poses, _, pmap = tool_poses(rec, rebuild_runs(rec))
+    i, j = keep[:-1], keep[1:]
+    use = np.any(rec.q[j] != rec.q[i], axis=1)
+    for t0, t1, _line in rec.summary.get("tool_moves", ()):
+        use &= ~((rec.t[i] > t0) & (rec.t[j] < t1))
+    i, j = i[use], j[use]
+    u = np.linspace(0.0, 1.0, intervals + 1)
+    q = (rec.q[i][:, None] + u[None, :, None] * (rec.q[j] - rec.q[i])[:, None]).reshape(-1, rec.q.shape[1])
+    seed = poses[np.round(i[:, None] + u[None, :] * (j - i)[:, None]).astype(int).ravel()]
+    err = pmap.locate(mach.forward(q, seed=seed, check=False)).error
+    lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
+    return float(np.linalg.norm(err[:, lin], axis=1).max())
+
+
+def test_the_claimed_deviation_bounds_every_segment_densely_checked():
+    # simultaneous5 at 0.01 mm: the old check at u = 1/4, 1/2, 3/4 said 0.009974 mm where a segment's
+    # chord reaches 0.010456 mm at u = 0.625
+    text = (Path(__file__).parents[1] / "gcode_samples" / "simultaneous5.ngc").read_text()
+    rec5 = load(posted("biglide5", text))
+    prog = joint_gcode(rec5, 0.01)
+    true = _brute_force_deviation(rec5, prog.keep)
+    assert true <= prog.deviation <= 0.01
+    assert "stays within 0.01 mm" in prog.text.splitlines()[2]
+
+
+def test_a_sparse_stream_reports_at_least_its_real_deviation():
+    # at 1 Hz the old header said "up to 2.823 mm" where the segments reach 3.4 mm
+    rec1 = load(posted("biglide3", HOLDS, servo_rate=1.0))
+    prog = joint_gcode(rec1, 0.01)
+    true = _brute_force_deviation(rec1, prog.keep, intervals=512)
+    assert true <= prog.deviation <= true * 1.05
+    assert f"leaves the path by up to {prog.deviation:.4g} mm" in prog.text.splitlines()[2]
+
+
+def test_a_tool_length_move_is_one_joint_line_and_no_warning(tmp_path, capsys):
+    path = posted("biglide5", TOOL5)
+    rec5 = load(path)
+    moves = rec5.summary["tool_moves"]
+    assert len(moves) == 2
+    ngc = tmp_path / "t.ngc"
+    assert main(["export", str(path), "--gcode", str(ngc)]) == 0
+    assert "warning" not in capsys.readouterr().err
+    prog = joint_gcode(rec5)
+    assert prog.deviation <= rec5.machine.path_tolerance
+    for t0, t1, _line in moves:
+        inside = (rec5.t[prog.keep] > t0) & (rec5.t[prog.keep] < t1)
+        assert inside.sum() == 2  # the first and last sample of the move: one G1 between them
+    assert _brute_force_deviation(rec5, prog.keep) <= prog.deviation
+    back = replay_gcode(rec5, ngc.read_text())
+    assert back.tool_move_deviation <= 1e-5  # the stream's samples lie on the program's joint lines
+    assert back.deviation <= rec5.machine.path_tolerance + 1e-4
+    assert back.duration_s == pytest.approx(rec5.t[-1] - rec5.t[0], abs=1e-4)
+
+
+def test_the_same_output_for_csv_and_gcode_is_refused(tmp_path, capsys):
+    same = tmp_path / "same.out"
+    assert main(["export", str(posted()), "--csv", str(same), "--gcode", str(same)]) == 2
+    assert not same.exists() and "different paths" in capsys.readouterr().err
+    same.write_text("keep me")
+    link = tmp_path / "link.out"
+    link.symlink_to(same)
+    assert main(["export", str(posted()), "--csv", str(same), "--gcode", str(link)]) == 2
+    assert main(["export", str(posted()), "--csv", str(link), "--gcode", str(same)]) == 2
+    dangling = tmp_path / "dangling.out"
+    dangling.symlink_to(tmp_path / "new.out")
+    assert main(["export", str(posted()), "--csv", str(tmp_path / "new.out"), "--gcode", str(dangling)]) == 2
+    assert same.read_text() == "keep me" and not (tmp_path / "new.out").exists()
+    assert not list(tmp_path.glob(".*.part"))
