@@ -3,9 +3,11 @@
 Joint-space G-code treats every actuator as an independent linear axis (letters X Y Z A B C for joints
 1..6, values in mm) and moves them in straight lines between selected samples of the stream, each
 line timed by an inverse-time feed (G93: F = 1 / minutes of the move), rests as G4 dwells. The points
-are chosen adaptively: a segment is split at its middle sample while the forward kinematics of the
-straight joint-space line at 1/4, 1/2 and 3/4 leaves the commanded path, or a sample of the stream
-inside the segment lies off the straight line's tip curve, by more than the tolerance.
+are chosen adaptively: a segment is split at its middle sample while a bound on the tip's distance from
+the commanded path along the whole straight joint-space line (the forward kinematics at 16 intervals of
+the line, bounded in between: :func:`segment_deviation`), or a sample of the stream inside the segment
+lying off the line's tip curve, exceeds the tolerance. The samples inside a tool-length move make one
+segment: that move is a straight joint line in the stream itself.
 
 Every file is written atomically (a temporary file beside the target, moved into place when complete).
 """
@@ -63,9 +65,10 @@ def write_csv(rec: Recording, path: str | os.PathLike) -> Path:
 
 @dataclass(frozen=True)
 class JointProgram:
-    """Selected sample indices ``keep`` (m,) of the stream, the G-code ``text``, the worst tip deviation
-    of the straight joint-space segments from the commanded path at their check points (mm) and the
-    ``tolerance`` (mm) it was built for."""
+    """Selected sample indices ``keep`` (m,) of the stream, the G-code ``text``, a bound on the worst tip
+    deviation of its straight joint-space segments from the commanded path (mm; tool-length moves left
+    out: :func:`segment_deviation`, :func:`sample_deviation`) and the ``tolerance`` (mm) it was built
+    for."""
 
     keep: np.ndarray
     text: str
