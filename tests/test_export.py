@@ -76,7 +76,7 @@ def test_cli_export(tmp_path, capsys):
     csv, ngc = tmp_path / "s.csv", tmp_path / "s.ngc"
     assert main(["export", str(posted()), "--csv", str(csv), "--gcode", str(ngc), "--tolerance", "0.01"]) == 0
     assert csv.stat().st_size > 0 and ngc.read_text().startswith("( joint-space program")
-    assert "worst tip deviation" in capsys.readouterr().out
+    assert "tip deviation at most" in capsys.readouterr().out
     assert main(["export", str(posted())]) == 2
     assert main(["export", str(posted()), "--gcode", str(ngc), "--tolerance", "0"]) == 2
 

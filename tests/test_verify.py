@@ -165,6 +165,31 @@ def test_a_corrupt_chunk_exits_2(tmp_path, capsys):
     assert "bad.mcap: corrupt file" in err and "Traceback" not in err
 
 
+def test_two_magics_and_a_file_without_summary_are_named_as_such(tmp_path):
+    from mcap.reader import make_reader
+    from mcap.writer import IndexType, Writer
+
+    magic = b"\x89MCAP0\r\n"
+    (tmp_path / "magics.mcap").write_bytes(magic * 2)
+    with pytest.raises(ModpkmError, match="magics.mcap: not a complete MCAP file .16 bytes, too short"):
+        verify(tmp_path / "magics.mcap")
+    with open(posted(), "rb") as f, open(tmp_path / "nosum.mcap", "wb") as out:
+        reader = make_reader(f)
+        w = Writer(out, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False,
+                   use_statistics=False, use_summary_offsets=False)
+        w.start()
+        ids = {}
+        for schema, channel, m in reader.iter_messages():
+            if channel.id not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid,
+                                                     dict(channel.metadata))
+            w.add_message(ids[channel.id], m.log_time, m.data, m.publish_time, m.sequence)
+        w.finish()
+    with pytest.raises(ModpkmError, match="nosum.mcap: no MCAP summary section"):
+        verify(tmp_path / "nosum.mcap")
+
+
 def test_unreadable_input_exits_2(tmp_path, capsys):
     junk = tmp_path / "junk.mcap"
     junk.write_bytes(b"not an mcap file at all")

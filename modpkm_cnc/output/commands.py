@@ -65,11 +65,12 @@ def _export(args: argparse.Namespace) -> int:
     if args.csv:
         print(f"wrote {args.csv}")
     if prog is not None:
-        print(f"wrote {args.gcode}: {prog.keep.size} points, worst tip deviation {prog.deviation:.4g} mm "
+        print(f"wrote {args.gcode}: {prog.keep.size} points, tip deviation at most {prog.deviation:.4g} mm "
               f"(tolerance {prog.tolerance:g} mm)")
-        if prog.deviation > prog.tolerance:  # only where the stream itself jumps between two samples
-            print(f"modpkm-cnc: warning: {args.gcode} leaves the path by {prog.deviation:.4g} mm; run "
-                  f"modpkm-cnc verify {args.file}", file=sys.stderr)
+        if prog.deviation > prog.tolerance:  # only where two servo samples are already that far apart
+            print(f"modpkm-cnc: warning: {args.gcode} may leave the path by up to {prog.deviation:.4g} mm: "
+                  f"consecutive servo samples are that far apart (a higher servo rate in post brings "
+                  f"them closer); modpkm-cnc verify {args.file} checks the stream itself", file=sys.stderr)
             return 1
     return 0
 

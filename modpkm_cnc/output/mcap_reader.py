@@ -106,6 +106,7 @@ def _decode_json(data: bytes) -> JointBatch:
 
 
 MAGIC = b"\x89MCAP0\r\n"
+_SMALLEST = 2 * len(MAGIC) + 29  # both magics and the footer record (opcode, length, 2 offsets, CRC)
 
 
 def check_mcap(path: str | os.PathLike) -> None:
@@ -123,9 +124,10 @@ def check_mcap(path: str | os.PathLike) -> None:
         raise ModpkmError(f"{path}: empty file, expected an MCAP file")
     if head != MAGIC:
         raise ModpkmError(f"{path}: not an MCAP file (it does not begin with the MCAP magic)")
-    if size < 2 * len(MAGIC) or tail != MAGIC:
-        raise ModpkmError(f"{path}: not a complete MCAP file ({size} bytes, no closing MCAP magic: cut "
-                          "short while written or copied?)")
+    if size < _SMALLEST or tail != MAGIC:
+        what = "too short to hold a footer" if tail == MAGIC else "no closing MCAP magic"
+        raise ModpkmError(f"{path}: not a complete MCAP file ({size} bytes, {what}: cut short while "
+                          "written or copied?)")
 
 
 def iter_joint_batches(

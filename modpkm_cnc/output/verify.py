@@ -85,7 +85,10 @@ def load(path: str | os.PathLike) -> Recording:
             summary = make_reader(f).get_summary()
     except (OSError, McapError, ValueError) as exc:
         raise ModpkmError(f"{name}: not a readable MCAP file: {exc}") from exc
-    channels = [c for c in (summary.channels.values() if summary else ()) if c.topic == JOINT_TOPIC]
+    if summary is None:
+        raise ModpkmError(f"{name}: no MCAP summary section (rewritten by a tool that drops it?): expected "
+                          "a file as modpkm-cnc post writes it")
+    channels = [c for c in summary.channels.values() if c.topic == JOINT_TOPIC]
     if not channels:
         raise ModpkmError(f"{name}: no {JOINT_TOPIC} channel (not a modpkm-cnc joint stream)")
     try:
