@@ -267,3 +267,31 @@ def test_cancel_stops_a_long_dwell_soon(tmp_path):
         post("p.ngc", "biglide3", tmp_path / "out.mcap", text="G21\nG1 X20 F6000\nG4 P500000\nM2\n",
              cancelled=cancelled)
     assert len(calls) == 21 and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(("program", "machine", "unit"), [
+    # B turns 60° about a tip that moves 1 µm: q3 = z + 150 (cos B - 1) peaks at B = 0, 10 mm past its
+    # stroke; both ends are fine (a bug hunt's case: the checks were 0.5 mm of tip travel apart)
+    ("G21 G90\nG0 X0 Y0 Z170 B-30\nG1 X0.001 B30 F100\nM2\n", "biglide4", "mm"),
+    ("G21 G90\nG0 X0 Y0 Z170 A-25 B0\nG1 X0.0001 A25 F1000\nM2\n", "biglide5", "mm"),
+    ("G21 G90\nG0 X0 Y0 Z170 B-30\nG1 B30 F100\nM2\n", "biglide4", "deg"),  # rotary-only: s in deg
+])
+def test_a_reorientation_past_a_stroke_is_refused_whatever_the_tip_travel(tmp_path, program, machine, unit):
+    with pytest.raises(PlanningError, match=rf"prog.ngc:3: actuator stroke: joint q3 = 16\d\.\d+ mm is "
+                       rf"above its stroke max 160 mm .*\(at s = [\d.]+ {unit} of the run\)"):
+        _post(tmp_path, program, machine)
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_pose_checks_are_dense_in_rotation_too():
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.path import PathOptions, build_path
+    from modpkm_cnc.planning.checks import dense_parameters
+
+    text = "G21 G90 G64 P0.01\nG0 X0 Y0 Z100 A0 B0\nG1 X0.001 A20 B-40 F500\nG1 X10 A25 B-35\nM2\n"
+    run = [r for r in build_path(interpret("p.ngc", text=text), axes=("X", "Y", "Z", "A", "B"),
+                                 options=PathOptions()) if hasattr(r, "length")][-1]  # the feeds
+    s = dense_parameters(run, 0.5, (3, 4), 0.2)
+    angles = run.evaluate(s)[:, 3:]
+    assert np.abs(np.diff(angles, axis=0)).max() <= 0.2 + 1e-9
+    assert np.diff(s).max() <= 0.5 + 1e-12 and s[0] == 0.0 and s[-1] == run.length

@@ -80,6 +80,10 @@ def _indices(geom: model.Geometry, piv: model.Pivot, q: np.ndarray, psi: np.ndar
     return Conditioning(psi, kappa, serial, geom.leg_joint[worst], parallel)
 
 
+def _mm4(value: float) -> str:
+    return f"{value:.4f}" if abs(value) < 1e9 else f"{value:.4g}"  # not 300 digits for 1e300
+
+
 def stroke_violation(names: tuple[str, ...], stroke: np.ndarray, q: np.ndarray) -> StrokeError | None:
     """The StrokeError of the first pose with a joint outside its stroke, or None."""
     below, above = q < stroke[:, 0], q > stroke[:, 1]
@@ -92,7 +96,7 @@ def stroke_violation(names: tuple[str, ...], stroke: np.ndarray, q: np.ndarray) 
     bound, side, by = (lo, "below its stroke min", lo - value) if below[index, joint] else (
         hi, "above its stroke max", value - hi)
     return StrokeError(
-        f"pose {index}: joint {names[joint]} = {value:.4f} mm is {side} {bound:g} mm by {by:.4f} mm",
+        f"pose {index}: joint {names[joint]} = {_mm4(value)} mm is {side} {bound:g} mm by {_mm4(by)} mm",
         index=index, what=f"joint {names[joint]}", value=value, bound=float(bound), unit="mm")
 
 

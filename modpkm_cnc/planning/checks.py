@@ -39,10 +39,19 @@ def subdivide(breaks: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return np.concatenate([start + k * step, breaks[-1:]])
 
 
-def dense_parameters(run, step: float) -> np.ndarray:
-    """Path parameters every <= ``step`` mm and at every piece break."""
+def dense_parameters(run, step: float, rotary: tuple[int, ...] = (), deg_step: float = np.inf) -> np.ndarray:
+    """Path parameters every <= ``step`` of the path parameter (mm of tip travel, deg on rotary-only
+    pieces) and every <= ``deg_step`` deg of motion of the pose columns ``rotary`` (A, B), and at every
+    piece break. The path parameter alone would put two points on a reorientation about a tip that
+    moves 1 µm, whatever its angle (a bug hunt ran an actuator 10 mm past its stroke through one)."""
     b = piece_breaks(run)
-    return subdivide(b, np.ceil(np.diff(b) / step))
+    counts = np.ceil(np.diff(b) / step)
+    if rotary and b.size > 1:
+        f = np.linspace(0.0, 1.0, 5)  # the angles' variation over each piece (blends need not be linear)
+        ang = run.evaluate((b[:-1, None] + np.diff(b)[:, None] * f).ravel())[:, list(rotary)]
+        span = np.abs(np.diff(ang.reshape(b.size - 1, f.size, len(rotary)), axis=1)).sum(axis=1).max(axis=1)
+        counts = np.maximum(counts, np.ceil(span / deg_step))
+    return subdivide(b, counts)
 
 
 def _line(run, s: float) -> int:
@@ -54,7 +63,16 @@ def _line(run, s: float) -> int:
 
 def fail(run, file: str, s: float, message: str) -> PlanningError:
     where = f"{s:.3f}" if abs(s) < 1e9 else f"{s:.4g}"
-    return PlanningError(f"{message} (at s = {where} mm of the run)", file=file, line=_line(run, s))
+    return PlanningError(f"{message} (at s = {where} {_unit(run, s)} of the run)", file=file,
+                         line=_line(run, s))
+
+
+def _unit(run, s: float) -> str:
+    """The path parameter's unit at ``s``: deg on a rotary-only piece (the tip at rest), else mm."""
+    try:
+        return "deg" if run.kinds[int(run.piece_index(np.array([float(s)]))[0])] == "rotary" else "mm"
+    except Exception:  # a run without piece kinds: its parameter is the tip's arc length
+        return "mm"
 
 
 @dataclass(frozen=True)
@@ -80,12 +98,17 @@ class Extremes:
 
 
 def check_poses(space: JointSpace, file: str, step: float = 0.5, chunk: int = 100_000) -> Extremes:
-    """Every pose every <= ``step`` mm reachable, inside the strokes and the conditioning bounds; returns
-    the worst conditioning over those poses (the summary's, at no extra kinematics).
+    """Every pose every <= ``step`` mm (and every ``step`` mm of the rotation module's lever arm turned)
+    reachable, inside the strokes and the conditioning bounds; returns the worst conditioning over those
+    poses (the summary's, at no extra kinematics).
 
     Delegates to ``machine.check`` (reach, stroke, psi/kappa, singularity margins) in chunks.
     """
-    s_all = dense_parameters(space.run, step)
+    mach = space.machine
+    rotary = tuple(i for i, a in enumerate(mach.axes) if a in ("A", "B", "C"))
+    # a degree moves the parts by about the lever arm's arc: as many degrees as make ``step`` mm there
+    deg_step = step / (float(getattr(mach, "lever_arm", 1.0)) * np.pi / 180.0)
+    s_all = dense_parameters(space.run, step, rotary, deg_step)
     worst = Extremes()
     for k in range(0, s_all.size, chunk):
         s = s_all[k:k + chunk]
