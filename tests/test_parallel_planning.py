@@ -348,3 +348,48 @@ def test_plan_in_order_gives_planner_processes_the_pickled_task():
     inline = [plan_run(run, m, origin, PlanOptions()) for run in runs]
     got = [plan for _, plan in planned if plan is not None]
     assert [p.duration for p in got] == [p.duration for p in inline]
+
+
+@pytest.mark.slow
+def test_planners_die_with_a_killed_post(tmp_path):
+    """kill -9 of ``post --jobs 2`` (or of a service worker) left its planners running forever."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    program = tmp_path / "long.ngc"
+    program.write_text("G21 G90 G64 P0.01\nG0 X0 Y0 Z0\n" + "".join(
+        f"G1 X{20 * (i % 2)} Y{(i % 40) * 0.5} F3000\nG4 P0.01\n" for i in range(4000)) + "M2\n")
+    proc = subprocess.Popen([sys.executable, "-m", "modpkm_cnc", "post", str(program), "--machine",
+                             "biglide3", "-o", str(tmp_path / "out.mcap"), "--jobs", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+    def children() -> list[int]:
+        out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(proc.pid)], capture_output=True, text=True)
+        return [int(p) for p in out.stdout.split()]
+
+    deadline = time.monotonic() + 60
+    while len(kids := children()) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert len(kids) >= 2, "the planners never started"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 10
+    alive = kids
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.05)
+        alive = [k for k in alive if _alive(k)]
+    for k in alive:  # not left behind by a failing run either
+        os.kill(k, signal.SIGKILL)
+    assert not alive, f"planner processes {alive} outlived their post"
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for init to reap it counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

@@ -94,7 +94,9 @@ def test_summary_is_json_and_consistent(tmp_path, biglide3):
     corner = biglide3.conditioning([[20.0, 20.0, 0.0]]).psi.max()
     assert summary.psi_max.value == pytest.approx(corner, rel=1e-3)
     assert summary.psi_max.line in (3, 4) and summary.kappa_max.line in (3, 4)
-    assert read_metadata(out)["modpkm.summary"] == d
+    meta = read_metadata(out)
+    assert meta["modpkm.summary"] == {k: v for k, v in d.items() if k != "output"}  # no path of this host
+    assert meta["modpkm.job"]["machine_source"] == "biglide3.toml"  # the attachment's name
 
 
 def test_text_makes_the_path_only_a_display_name(tmp_path):

@@ -310,8 +310,37 @@ def test_kinematics_limits(client):
 
     bad = ik([[0, 0], [2000, 0]])
     assert bad.status_code == 422 and bad.json()["detail"]["index"] == 1
-    for poses in ([[0, 0, 0]], [[0, 0], [1]], [], [[0, 0]] * 10_001, [[1e300, 0]], [["1", None]]):
+    for poses in ([[0, 0, 0]], [[0, 0], [1]], [], [[0, 0]] * 10_001, [[1e300, 0]], [["1", None]],
+                  [[True, 0]], [["1", 0]]):
         assert ik(poses).status_code == 422
+    # numbers JSON can write but a float cannot hold, and NaN: a 422 naming the place, not a 500
+    for text in ("1e999", "-1e999", "NaN", "Infinity"):
+        for route, key in (("ik", "poses"), ("fk", "joints")):
+            body = f'{{"machine": "demo-xy", "{key}": [[{text}, 0]]}}'
+            r = client.post(f"/kinematics/{route}", content=body,
+                            headers={"content-type": "application/json"})
+            assert r.status_code == 422, (route, text, r.text)
+            assert r.json()["detail"][0]["loc"][:2] == ["body", key]
+
+
+def test_null_options_are_the_defaults(client):
+    r = submit(client, options={"servo_rate": None, "feed_override": None, "margin": None})
+    assert r.status_code == 202, r.text
+    job = wait(client, r.headers["location"])
+    assert job["state"] == "succeeded" and job["options"]["servo_rate"] == 1000.0
+    assert job["options"]["feed_override"] == 1.0
+    assert submit(client, options={"origin": [True, 0, 0]}).status_code == 422
+    assert submit(client, options={"origin": [0, 0, "0"]}).status_code == 422
+
+
+def test_stream_blocks_are_the_size_asked_across_stored_batches(client):
+    location = submit(client, program="G0 X10 Y5\nG1 X300 F100\n").headers["location"]  # 2.9 s: 3 batches
+    wait(client, location)
+    for block in (1500, 300, 1000, 7):
+        r = client.get(f"{location}/stream", params={"block": block, "from": 17})
+        sizes = [len(json.loads(line)["t"]) for line in r.text.splitlines()[1:-1]]
+        assert sizes[:-1] == [block] * (len(sizes) - 1) and 0 < sizes[-1] <= block, (block, sizes[:5])
+        assert sum(sizes) > 2500
 
 
 def test_full_queue_answers_429(idle):

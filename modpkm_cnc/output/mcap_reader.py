@@ -131,10 +131,11 @@ def check_mcap(path: str | os.PathLike) -> None:
 
 
 def iter_joint_batches(
-    path: str | os.PathLike, *, start: float | None = None, end: float | None = None
+    path: str | os.PathLike, *, start: float | None = None, end: float | None = None, reverse: bool = False
 ) -> Iterator[JointBatch]:
-    """Batches in time order; with ``start``/``end`` (s), those holding a sample in [start, end), found
-    through the chunk index (looking back :data:`LOOK_BACK` samples for a batch begun before ``start``)."""
+    """Batches in time order (last first with ``reverse``); with ``start``/``end`` (s), those holding a
+    sample in [start, end), found through the chunk index (looking back :data:`LOOK_BACK` samples for
+    a batch begun before ``start``)."""
     check_mcap(path)
     kwargs = {}
     if start is not None:
@@ -145,7 +146,8 @@ def iter_joint_batches(
     try:
         with open(path, "rb") as f:
             reader = make_reader(f, validate_crcs=True)
-            for _schema, channel, message in reader.iter_messages(topics=[JOINT_TOPIC], **kwargs):
+            for _schema, channel, message in reader.iter_messages(topics=[JOINT_TOPIC], reverse=reverse,
+                                                                  **kwargs):
                 if channel.id not in decoders:
                     decoders[channel.id] = _decoder(channel)
                 batch = decoders[channel.id](message.data)

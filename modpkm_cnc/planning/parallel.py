@@ -12,10 +12,13 @@ its only argument.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import multiprocessing
+import os
 import pickle
 import signal
+import sys
 import threading
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -85,8 +88,20 @@ def local_executor(processes: int) -> Executor:
 
 
 def _default_signals() -> None:
-    """A planner process dies of SIGTERM (how a pool is stopped early), whatever its parent made of it."""
+    """A planner process dies of SIGTERM (how a pool is stopped early), whatever its parent made of it,
+    and gets one when its parent dies: a killed ``post`` or service worker (``kill -9``, the supervisor's
+    kill of a worker that ignores a cancel) must not leave its planners running, 200 MB each."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        except (OSError, AttributeError):  # no prctl: the pool's own shutdown still stops them
+            return
+        if os.getppid() == 1:  # the parent died before the line above: nobody will send the signal
+            os._exit(0)
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def can_fork_planners() -> bool:

@@ -248,7 +248,7 @@ def post(
     plan_options = PlanOptions(margin=options.margin, feed_override=options.feed_override,
                                solver=options.solver)
     job = {
-        "program": name, "machine": mach.name, "machine_source": mach.source,
+        "program": name, "machine": mach.name, "machine_source": Path(mach.source).name,  # as attached
         "options": dataclasses.asdict(options), "origin": origin.tolist(),
         "modpkm_cnc": _version(), "python": platform.python_version(),
     }
@@ -370,7 +370,8 @@ def post(
                            runs, stops, length, origin, time.perf_counter() - started)
         summary = dataclasses.replace(summary, tool_moves=tuple(tool_moves))
         view.finish(t_end)
-        writer.finish(summary.to_dict())
+        # the file's own copy leaves out where it was written: wrong once copied, and a server's path
+        writer.finish({k: v for k, v in summary.to_dict().items() if k != "output"})
     report("write", 1.0)
     return summary
 

@@ -160,6 +160,13 @@ def _create(settings: Settings, lifespan) -> FastAPI:
     )
     _routes(app)
     _document_job_body(app)
+
+    @app.exception_handler(RequestValidationError)
+    async def invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes each bad input back, and a non-finite number (1e999, NaN) in it
+        # cannot be encoded: a 500 instead of the 422. The location and the message say enough.
+        errors = [{k: v for k, v in e.items() if k not in ("input", "ctx", "url")} for e in exc.errors()]
+        return JSONResponse({"detail": errors}, status_code=422)
     if settings.backend == "celery":
         import redis
 
@@ -458,10 +465,21 @@ def _kinematics(fn, machine: str, rows: np.ndarray) -> np.ndarray:
 
 
 def _blocks(path: Path, start: int, rate: float, block: int) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """The stored batches re-cut into blocks of at most ``block`` samples."""
-    for first, t, q in iter_samples(path, start, rate):
-        for i in range(0, len(t), block):
-            yield first + i, t[i:i + block], q[i:i + block]
+    """The stored batches re-cut into blocks of ``block`` samples (the last one may be shorter)."""
+    first, ts, qs, held = start, [], [], 0
+    for _, t, q in iter_samples(path, start, rate):
+        ts.append(t)
+        qs.append(q)
+        held += len(t)
+        if held >= block:
+            t_all, q_all = np.concatenate(ts), np.concatenate(qs)
+            cut = held - held % block
+            for i in range(0, cut, block):
+                yield first + i, t_all[i:i + block], q_all[i:i + block]
+            first += cut
+            ts, qs, held = [t_all[cut:]], [q_all[cut:]], held - cut
+    if held:
+        yield first, np.concatenate(ts), np.concatenate(qs)
 
 
 async def _ndjson(header: dict, blocks: Iterator, realtime: bool) -> AsyncIterator[str]:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationInfo, field_validator
 
 from modpkm_cnc.service.store import Job
 
@@ -17,7 +17,7 @@ MAX_PROGRAM_CHARS = 16 * 1024 * 1024
 
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
 JobId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_-]{16,64}$")]
-Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False)]
+Coordinate = Annotated[float, Field(ge=-1e6, le=1e6, allow_inf_nan=False, strict=True)]  # not true, "1"
 State = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
 
@@ -41,6 +41,12 @@ class PostOptionsIn(_In):
                                  description="fraction of the actuator limits kept in reserve")
     solver: Literal["closed-form", "toppra"] | None = Field(
         None, description="TOPP-RA solver: closed-form (default) or the toppra library (a reference)")
+
+    @field_validator("servo_rate", "feed_override", mode="before")
+    @classmethod
+    def _null_is_default(cls, value: object, info: ValidationInfo) -> object:
+        """``null`` means the default, as for the other options (they have one that is not None)."""
+        return cls.model_fields[info.field_name].default if value is None else value
 
 
 class JobIn(_In):

@@ -153,8 +153,18 @@ def iter_samples(path: os.PathLike, start: int, servo_rate: float) -> Iterator[B
     blocks = from_time(seek)
     first = next(blocks, None)
     if seek is not None and (first is None or first[0] > start):
+        if first is None and _samples(path) <= start:
+            return  # past the end: nothing to read (reading the whole file would say the same, slowly)
         yield from from_time(None)  # the seek overshot: the samples are not on the assumed clock
         return
     if first is not None:
         yield first
         yield from blocks
+
+
+def _samples(path: os.PathLike) -> int:
+    """The number of samples of the joint stream at ``path``: the end of its last batch."""
+    from modpkm_cnc.output import iter_joint_batches
+
+    last = next(iter(iter_joint_batches(path, reverse=True)), None)
+    return 0 if last is None else last.first_index + len(last.t)
