@@ -523,3 +523,12 @@ def test_a_repeated_peck_cycle_reads_its_kept_q_in_the_new_units():
     text = "G20 G17 G90 G99\nG0 X0 Y0 Z0.5\nG83 X0 Y0 Z-0.3 R0.1 Q0.2 F10\nG21\nX10\nG80\n"
     feeds = [m.end[2] for m in motions(text) if m.line == 5 and m.kind == "feed"]
     assert feeds == [approx(-0.1), approx(-0.3)]
+
+
+@pytest.mark.parametrize("blank", ["\xa0", "\x0c", "\x0b", "\x85"])
+def test_only_spaces_and_tabs_are_blanks(blank):
+    """A Latin-1 no-break space (or a form feed) is a bad character, as in LinuxCNC, not a blank: the
+    quick path of a line without comments dropped every Unicode space, the full one only these."""
+    for line in (f"G0 X1{blank}Y2", f"G0 X1{blank}Y2 (comment)"):
+        with pytest.raises(GCodeError, match=r"2:6: Bad character used"):
+            run(f"G21 G90\n{line}\nM2\n")

@@ -297,3 +297,24 @@ def test_pose_checks_are_dense_in_rotation_too():
     angles = run.evaluate(s)[:, 3:]
     assert np.abs(np.diff(angles, axis=0)).max() <= 0.2 + 1e-9
     assert np.diff(s).max() <= 0.5 + 1e-12 and s[0] == 0.0 and s[-1] == run.length
+
+
+def test_a_latin1_program_reads_alike_from_its_file_and_as_text_and_is_attached_verbatim(tmp_path):
+    """Columns are byte offsets whichever way the program comes (a bug hunt saw 2:13 from parse, 2:19
+    from post and 2:16 from the service for this line), and the attachment is the file's bytes."""
+    from modpkm_cnc.interpreter import interpret
+    from modpkm_cnc.output import read_attachments
+
+    bad = tmp_path / "bad.ngc"
+    bad.write_bytes(b"G0 X0 Y0\n(\xe9\xe9\xe9) G1 X5 X6 F100\nM2\n")
+    messages = []
+    for run in (lambda: list(interpret(bad)), lambda: post(bad, "biglide3", tmp_path / "o.mcap"),
+                lambda: list(interpret("bad.ngc", text=bad.read_bytes().decode("latin-1")))):
+        with pytest.raises(GCodeError) as err:
+            run()
+        messages.append(str(err.value).split(":", 1)[1])
+    assert messages == ["2:13: Multiple X words on one line"] * 3
+    good = tmp_path / "good.ngc"
+    good.write_bytes(b"(caf\xe9 \xb0C)\nG0 X1 Y2\nM2\n")
+    post(good, "biglide3", tmp_path / "g.mcap")
+    assert read_attachments(tmp_path / "g.mcap")["good.ngc"] == ("text/x-gcode", good.read_bytes())

@@ -33,7 +33,7 @@ from pathlib import Path
 from modpkm_cnc.errors import GCodeError
 from modpkm_cnc.interpreter import cycles
 from modpkm_cnc.interpreter.expressions import ParseError
-from modpkm_cnc.interpreter.lexer import Block, column, normalize, oword_args, parse
+from modpkm_cnc.interpreter.lexer import Block, blanks_out, column, normalize, oword_args, parse
 from modpkm_cnc.interpreter.moves import Move
 from modpkm_cnc.interpreter.parameters import Parameters
 
@@ -151,6 +151,16 @@ def read_tool_table(path: str | os.PathLike) -> dict[int, tuple[float, float, fl
             raise MachineFileError(name, f"line {lineno}", "missing T word (tool number)")
         table[int(fields["T"])] = (fields.get("X", 0.0), fields.get("Y", 0.0), fields.get("Z", 0.0))
     return table
+
+
+def _bytes_of(text: str) -> bytes:
+    """The bytes a text is read as (see :class:`_Source`): Latin-1 when it holds only Latin-1
+    characters, so that columns count its characters and messages show them (a Latin-1 file sent as
+    text, e.g. to the service, reads as the file would); UTF-8 otherwise."""
+    try:
+        return text.encode("latin-1")
+    except UnicodeEncodeError:
+        return text.encode("utf-8")
 
 
 class _Source:
@@ -273,7 +283,8 @@ class _Stop(Exception):
 class Interpreter:
     """State machine of one program run; use :func:`interpret`."""
 
-    def __init__(self, source: str | os.PathLike, text: str | None, options: InterpreterOptions) -> None:
+    def __init__(self, source: str | os.PathLike, text: str | bytes | None,
+                 options: InterpreterOptions) -> None:
         self.opt = options
         name = os.fspath(source)
         path = Path(name)
@@ -281,7 +292,7 @@ class Interpreter:
             self.main = _Source(name, path)
             self.folders: tuple[Path, ...] = (path.resolve().parent,)
         else:  # a text has no folder of its own: its subroutine files come from subroutine_path
-            self.main = _Source(name, None, text.encode("utf-8"))
+            self.main = _Source(name, None, text if isinstance(text, bytes) else _bytes_of(text))
             self.folders = ()
         self.sources: dict[Path, _Source] = {}
         self.called_files: dict[str, bytes] = {}  # subroutine files read, by the name they were called as
@@ -946,7 +957,7 @@ class Interpreter:
             if motion >= 20:
                 block = Block()
                 block.words = {k: float(v) for k, v in w.items()}
-                block.norm = "".join(raw.split()).lower()
+                block.norm = blanks_out(raw).lower()
                 if f is not None:
                     self.feed, self.feed_unit = f, self.scale
                 self.started = True

@@ -62,10 +62,16 @@ class OWord:
         self.name, self.keyword, self.rest, self.pos, self.kpos = name, keyword, rest, pos, kpos
 
 
+def blanks_out(raw: str) -> str:
+    """``raw`` without spaces, tabs and carriage returns, as LinuxCNC reads a line. Not str.split()'s
+    every Unicode space: a Latin-1 no-break space (0xA0) is a bad character there, not a blank."""
+    return raw.replace(" ", "").replace("\t", "").replace("\r", "")  # three passes beat one translate
+
+
 def normalize(raw: str) -> tuple[str, tuple[str, ...]]:
     """Normalised text and the comments of a line (raises ParseError with a *raw* index)."""
     if "(" not in raw and ";" not in raw:
-        return "".join(raw.split()).lower(), ()
+        return blanks_out(raw).lower(), ()
     norm, comments, _ = _normalize_slow(raw)
     return norm, comments
 

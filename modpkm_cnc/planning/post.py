@@ -222,9 +222,14 @@ def post(
     inputs = (program,) if text is None else ()  # never written over
     if text is None:
         try:
-            text = Path(program).read_text(encoding="utf-8", errors="replace")
+            # the bytes are what is interpreted (columns are byte offsets, as `parse` gives them) and
+            # attached; the text only shows the lines
+            source: str | bytes = Path(program).read_bytes()
         except OSError as exc:
             raise GCodeError(name, 0, 0, f"cannot read the program: {exc.strerror or exc}") from exc
+        text = source.decode("utf-8", errors="replace")
+    else:
+        source = text
     mach = load_machine(machine) if isinstance(machine, str | os.PathLike) else machine
     origin = machine_origin(mach, options.origin)
     lines = text.count("\n") + (0 if text.endswith("\n") else 1)
@@ -237,7 +242,7 @@ def post(
     # A program read from its file calls the subroutine files beside it; a text given by the caller
     # (the service's) calls none.
     folders = (Path(program).resolve().parent,) if inputs else ()
-    interpreter = Interpreter(name, text, InterpreterOptions(subroutine_path=folders))
+    interpreter = Interpreter(name, source, InterpreterOptions(subroutine_path=folders))
     moves = interpreter.run()
     path_options = PathOptions(
         path_tolerance=mach.path_tolerance if options.path_tolerance is None else options.path_tolerance,
@@ -263,7 +268,7 @@ def post(
     finished = False
     with JointStreamWriter(output, mach.joint_names, rate, job=job, inputs=inputs) as writer:
         writer.attach(Path(mach.source).name or f"{mach.name}.toml", mach.text, "application/toml")
-        writer.attach(Path(name).name or "program.ngc", text, "text/x-gcode")
+        writer.attach(Path(name).name or "program.ngc", source, "text/x-gcode")  # verbatim
         view = ViewingChannels(writer.mcap, mach.joint_names, rate, machine=mach, program=Path(name).name)
         view.log(0.0, "job start")
         spec = StreamSpec(tuple(mach.joint_names), writer.channel, view.channels, rate, tuple(mach.axes),
