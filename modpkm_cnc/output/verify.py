@@ -663,12 +663,12 @@ def _run_order(rec: Recording, poses: np.ndarray, pmap: PathMap) -> tuple[list[t
     k = 0
     for i, run in enumerate(pmap.runs):
         ends = pmap.pose(i, np.array([0.0, 0.5 * run.length, run.length]))
-        marks = [(0.0, "start", ends[0])]
+        marks = [("start", ends[0])]
         if np.linalg.norm((ends[2] - ends[0]) * w) <= 2 * TIP_BOUND:  # a closed run: it must go round
-            marks.append((0.5, "middle", ends[1]))
-        marks.append((1.0, "end", ends[2]))
+            marks.append(("middle", ends[1]))
+        marks.append(("end", ends[2]))
         start = k
-        for _, what, target in marks:
+        for what, target in marks:
             hit, nearest = _first_near(poses, reach, target, w, k)
             if hit is None:
                 line = int(run.lines[0] if what == "start" else run.lines[-1])
@@ -744,7 +744,10 @@ def _between_feed(pmap: PathMap, loc: Located, override: float) -> np.ndarray:
             continue
         mid = 0.5 * (r.breaks[:-1] + r.breaks[1:])
         feed = r.speed_limit(mid) * np.linalg.norm(r.evaluate(mid, 1)[:, list(r.tip_cols)], axis=1) * override
-        top = np.array([feed[lo + 1:hi].max() for lo, hi in zip(a[long], b[long], strict=True)])
+        lo, hi = a[long], b[long]
+        top = np.zeros(lo.size)
+        for d in range(1, int((hi - lo).max())):  # one pass per piece in between: a few at 1 kHz
+            top = np.where(lo + d < hi, np.maximum(top, feed[np.minimum(lo + d, feed.size - 1)]), top)
         out[steps[long]] = top
     return out
 
