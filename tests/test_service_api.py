@@ -155,6 +155,13 @@ def test_multipart_upload(client):
     job = r.json()
     assert job["program_name"] == "passwd" and job["options"]["feed_override"] == 0.5
     assert wait(client, r.headers["location"])["state"] == "succeeded"
+    # a misspelt field is an error, as an unknown key of a JSON body, and option errors name the field
+    r = client.post("/jobs", data={"machine": "demo-xy", "progam_name": "x.ngc"},
+                    files={"program": ("p.ngc", PROGRAM.encode())})
+    assert r.status_code == 422 and "progam_name" in r.json()["detail"]
+    r = client.post("/jobs", data={"machine": "demo-xy", "options": '{"servo_rate": NaN}'},
+                    files={"program": ("p.ngc", PROGRAM.encode())})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][:2] == ["body", "options"]
 
 
 def test_gcode_errors_are_line_numbered(client):

@@ -265,6 +265,9 @@ def _safe_name(filename: str | None) -> str:
     return base or "program.ngc"
 
 
+_FORM_FIELDS = ("program", "program_name", "machine", "options")
+
+
 def _text_field(form, key: str) -> str | None:
     value = form.get(key)
     if isinstance(value, UploadFile):
@@ -281,6 +284,10 @@ async def _read_job(request: Request) -> JobIn:
         if ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
             # A program sent as a text field may be as large as the body (whose limit answers 413).
             async with request.form(max_files=1, max_fields=4, max_part_size=1 << 40) as form:
+                unknown = sorted(set(form.keys()) - set(_FORM_FIELDS))
+                if unknown:  # as a JSON body's unknown key: not silently dropped
+                    raise HTTPException(422, f"unknown form field(s) {unknown}: expected "
+                                             f"{list(_FORM_FIELDS)}")
                 upload, name = form.get("program"), _text_field(form, "program_name")
                 if isinstance(upload, UploadFile):
                     raw = await upload.read()
@@ -289,9 +296,14 @@ async def _read_job(request: Request) -> JobIn:
                         upload = raw.decode("utf-8")
                     except UnicodeDecodeError:
                         upload = raw.decode("latin-1")  # old CAM output: comments in Latin-1
+                try:
+                    options = PostOptionsIn.model_validate_json(_text_field(form, "options") or "{}")
+                except ValidationError as exc:  # located in the field, as in a JSON body
+                    errors = exc.errors(include_url=False, include_input=False)
+                    raise RequestValidationError([{**e, "loc": ("body", "options", *e["loc"])}
+                                                  for e in errors]) from None
                 fields = {"machine": _text_field(form, "machine"), "program": upload,
-                          "program_name": name or "program.ngc",
-                          "options": PostOptionsIn.model_validate_json(_text_field(form, "options") or "{}")}
+                          "program_name": name or "program.ngc", "options": options}
                 return JobIn.model_validate({k: v for k, v in fields.items() if v is not None})
     except ValidationError as exc:
         # Without the input: a rejected program is not echoed back (and may not be valid text).
