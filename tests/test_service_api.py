@@ -415,3 +415,14 @@ def test_serve_command_errors_are_clean(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "not a TCP port" in err and "cannot use as data folder" in err and "another server" in err
     assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("filename", "label"), [
+    ("é.ngc", "program.ngc"), ("../../../etc/passwd", "passwd"), (".bashrc", "bashrc"),
+    ("a b.ngc", "a_b.ngc"), (None, "program.ngc"), ("..", "program.ngc"), ("C:\\cam\\part 1.nc", "part_1.nc"),
+    ("x" * 100 + ".ngc", "x" * 60 + ".ngc"),
+])
+def test_upload_labels_keep_a_name_and_the_extension(filename, label):
+    from modpkm_cnc.service.app import _safe_name
+
+    assert _safe_name(filename) == label

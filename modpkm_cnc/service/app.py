@@ -260,9 +260,9 @@ def _catalog(s: _State, name: str) -> None:
 
 def _safe_name(filename: str | None) -> str:
     """A label from an upload's file name: its last component, reduced to harmless characters."""
-    base = re.split(r"[/\\]", filename or "")[-1]
-    base = re.sub(r"[^A-Za-z0-9_.-]", "_", base).lstrip(".-_")[:64]
-    return base or "program.ngc"
+    base = re.sub(r"[^A-Za-z0-9_.-]", "_", re.split(r"[/\\]", filename or "")[-1])[-64:]
+    stem, suffix = Path(base).stem.strip(".-_"), Path(base).suffix  # "é.ngc" is "program.ngc", not "ngc"
+    return f"{stem or 'program'}{suffix if stem or suffix else '.ngc'}"
 
 
 _FORM_FIELDS = ("program", "program_name", "machine", "options")
