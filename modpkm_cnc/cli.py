@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import signal
 import sys
 import threading
@@ -26,8 +27,19 @@ _STAGES = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse takes "-1e-3" (or "-inf") for an option, as it only knows "-1" and "-0.5" for negative
+    numbers: "ik biglide3 -1e-3 0 0" and "--margin -1e-9" failed. Every float spelling is a number here
+    (no option of ours looks like one); subcommand parsers are of this class too."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = re.compile(
+            r"^-(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|infinity|nan)$", re.IGNORECASE)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="modpkm-cnc",
         description="CNC postprocessor for modular parallel kinematic machines (Chablat & Wenger).",
     )

@@ -58,3 +58,11 @@ def test_analyze_writes_png(capsys, tmp_path):
     out_file = tmp_path / "map.png"
     code, _, _ = run(capsys, "analyze", "biglide2", "-o", str(out_file))
     assert code == 0 and out_file.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("x", ["-1e-3", "-1E-3", "-.5e1", "-2.", "-0.001"])
+def test_negative_numbers_in_any_spelling_are_numbers(capsys, x):
+    """argparse took "-1e-3" for an option ("unrecognized arguments")."""
+    assert main(["ik", "biglide3", x, "0", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["pose"]["X"] == pytest.approx(float(x))
