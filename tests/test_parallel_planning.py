@@ -393,3 +393,22 @@ def _alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+@pytest.mark.slow
+def test_planners_work_when_post_is_pid_1(tmp_path):
+    """In a container post may be pid 1: its planners (whose parent is then pid 1) took that for their
+    parent's death and exited at once."""
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("unshare") is None or subprocess.run(
+            ["unshare", "--pid", "--fork", "--mount-proc", "true"], capture_output=True).returncode != 0:
+        pytest.skip("no unshare, or no right to make a pid namespace here")
+    out = tmp_path / "out.mcap"
+    run = subprocess.run(["unshare", "--pid", "--fork", "--mount-proc", sys.executable, "-m", "modpkm_cnc",
+                          "post", str(SAMPLES / "pocket3.ngc"), "--machine", "biglide3", "-o", str(out),
+                          "--jobs", "2"], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert out.exists()

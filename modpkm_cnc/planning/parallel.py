@@ -81,23 +81,28 @@ def local_executor(processes: int) -> Executor:
     if threading.active_count() == 1:
         kernels.warm()  # loading the compiled kernels costs ~0.4 s: once here, not in every child
         ctx = multiprocessing.get_context("fork")
-    else:
+        parent: int | None = os.getpid()
+    else:  # the children's parent is then the fork server, which exits with this process
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["modpkm_cnc.planning.parallel", "modpkm_cnc.planning.warm_kernels"])
-    return ProcessPoolExecutor(processes, mp_context=ctx, initializer=_default_signals)
+        parent = None
+    return ProcessPoolExecutor(processes, mp_context=ctx, initializer=_default_signals, initargs=(parent,))
 
 
-def _default_signals() -> None:
+def _default_signals(parent: int | None = None) -> None:
     """A planner process dies of SIGTERM (how a pool is stopped early), whatever its parent made of it,
     and gets one when its parent dies: a killed ``post`` or service worker (``kill -9``, the supervisor's
-    kill of a worker that ignores a cancel) must not leave its planners running, 200 MB each."""
+    kill of a worker that ignores a cancel) must not leave its planners running, 200 MB each.
+    ``parent``: the pid the process was forked by, if known."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
         except (OSError, AttributeError):  # no prctl: the pool's own shutdown still stops them
             return
-        if os.getppid() == 1:  # the parent died before the line above: nobody will send the signal
+        # The parent died before the line above (this process was adopted): nobody will send the
+        # signal. Not "the parent is pid 1": in a container, post itself may be pid 1.
+        if parent is not None and os.getppid() != parent:
             os._exit(0)
 
 
