@@ -423,3 +423,17 @@ def test_a_long_step_over_a_faster_piece_is_judged_by_its_feed(tmp_path):
                  servo_rate=2.0)
     result = verify(out)
     assert result.ok, result.table()
+
+
+def test_recorded_rates_scaled_with_the_summary_fail_their_sizes(tmp_path):
+    """A reviewer's case: q̇ × 3 and q̈ × 9 (a faster clock's rates on the same positions), summary
+    edited to match, fit the directions of the path but not the positions' advance or the limits."""
+    rec = load(posted())
+    q, qd, qdd = rec.q, rec.qd * 3.0, rec.qdd * 9.0
+    bad = rewrite(posted(), tmp_path / "scaled.mcap", stream=lambda s: (s[0], q, qd, qdd),
+                  metadata=lambda name, d: _with_peaks(d, q, qd, qdd, rec.servo_rate)
+                  if name == "modpkm.summary" else d)
+    failed = _failed(verify(bad))
+    assert {"recorded velocities agree with the positions",
+            "recorded velocities and accelerations within the limits"} <= failed
+    assert "velocities along the commanded path" not in failed  # the directions are right

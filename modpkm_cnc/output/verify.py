@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -557,10 +558,8 @@ def _rate_residuals(mach: Machine, pmap: PathMap, run: np.ndarray, s: np.ndarray
     q''(s)·ṡ² + q'(s)·s̈, for the ṡ, s̈ that fit best, q' and q'' being the derivatives of the run's
     joint path (its tool length offset included) there."""
     vel, acc = np.zeros(run.size), np.zeros(run.size)
-    for i, r in enumerate(pmap.runs):
-        sel = np.flatnonzero(run == i)
-        if not sel.size:
-            continue
+    for i, sel in _by_run(run, len(pmap.runs)):
+        r = pmap.runs[i]
         off = float(pmap.offsets[i])
         if off not in tooled:
             tooled[off] = mach.with_tool_length(mach.tool_length + off)
@@ -604,6 +603,28 @@ def _rate_checks(rec: Recording, loc: Located, pmap: PathMap, poses: np.ndarray)
         v = float(res[i]) if res.size else 0.0
         out.append(Check(name, v, RATE_BOUND, "of the limit", v <= RATE_BOUND, _at(rec, i),
                          "recorded rates against the joint path's derivatives at the sample"))
+    return out + _rate_size_checks(rec)
+
+
+def _rate_size_checks(rec: Recording) -> list[Check]:
+    """The directions above fit any ṡ, s̈: the sizes are checked here. Recorded |q̇|, |q̈| within the
+    machine's limits; and q[k+1] - q[k] = (q̇[k] + q̇[k+1])·dt/2 within amax·dt²/4 per joint, the
+    trapezoid rule's worst error for an acceleration bounded by amax (a q̇ scaled or sign-flipped at
+    more than amax·dt/8, 1.9 mm/s at 1 kHz on biglide3, fails)."""
+    mach = rec.machine
+    vmax, amax = np.asarray(mach.vmax, float), np.asarray(mach.amax, float)
+    size = np.maximum(np.abs(rec.qd) / vmax, np.abs(rec.qdd) / amax).max(axis=1, initial=0.0)
+    i = int(np.argmax(size))
+    out = [Check("recorded velocities and accelerations within the limits", float(size[i]),
+                 1.0 + LIMIT_SLACK, "of the limit", bool(size[i] <= 1.0 + LIMIT_SLACK), _at(rec, i))]
+    if rec.t.size > 1:
+        dt = 1.0 / rec.servo_rate
+        err = np.abs(np.diff(rec.q, axis=0) - (rec.qd[1:] + rec.qd[:-1]) * (dt / 2.0))
+        ratio = (err / (amax * dt * dt / 4.0 + 1e-9)).max(axis=1)
+        i = int(np.argmax(ratio))
+        out.append(Check("recorded velocities agree with the positions", float(ratio[i]), 1.0,
+                         "of the bound", bool(ratio[i] <= 1.0), _at(rec, i),
+                         "q[k+1] - q[k] against the trapezoid of q̇, bound amax·dt²/4"))
     return out
 
 
@@ -728,14 +749,25 @@ def _tool_move_check(rec: Recording, pmap: PathMap, reached: list[tuple[int, int
     return Check(name, worst, 1e-6, "mm", worst <= 1e-6, where, f"{len(moves)} move(s)")
 
 
+def _by_run(run: np.ndarray, runs: int) -> Iterator[tuple[int, np.ndarray]]:
+    """(i, indices of ``run`` equal to i) for every run i that has some, in one sort (a pass per run
+    would cost runs × samples)."""
+    order = np.argsort(run, kind="stable")
+    edges = np.searchsorted(run[order], np.arange(runs + 1))
+    for i in range(runs):
+        if edges[i + 1] > edges[i]:
+            yield i, order[edges[i]:edges[i + 1]]
+
+
 def _between_feed(pmap: PathMap, loc: Located, override: float) -> np.ndarray:
     """Per step between consecutive samples, the largest tip feed of the pieces strictly between theirs
     (0 when both are on one piece; inf across runs: a stop lies between, where no one feed holds)."""
     run, s = loc.run, loc.s
     out = np.where((run[1:] != run[:-1]) | (run[1:] < 0), np.inf, 0.0)
-    for i, r in enumerate(pmap.runs):
-        steps = np.flatnonzero((run[:-1] == i) & (run[1:] == i))
-        if not steps.size or r.n_pieces == 1:
+    within = np.where(run[1:] == run[:-1], run[:-1], -1)  # the run of a step inside one run
+    for i, steps in _by_run(within, len(pmap.runs)):
+        r = pmap.runs[i]
+        if r.n_pieces == 1:
             continue
         piece = r.piece_index(s)
         a, b = np.minimum(piece[steps], piece[steps + 1]), np.maximum(piece[steps], piece[steps + 1])
