@@ -162,6 +162,9 @@ def test_multipart_upload(client):
     r = client.post("/jobs", data={"machine": "demo-xy", "options": '{"servo_rate": NaN}'},
                     files={"program": ("p.ngc", PROGRAM.encode())})
     assert r.status_code == 422 and r.json()["detail"][0]["loc"][:2] == ["body", "options"]
+    every = {"machine": "demo-xy", "program": PROGRAM, "program_name": "p.ngc", "options": "{}", "foo": "1"}
+    r = client.post("/jobs", data=every)  # all four known fields and one more: still the unknown one's 422
+    assert r.status_code == 422 and "foo" in r.json()["detail"]
 
 
 def test_gcode_errors_are_line_numbered(client):
@@ -420,7 +423,7 @@ def test_serve_command_errors_are_clean(tmp_path, capsys):
 @pytest.mark.parametrize(("filename", "label"), [
     ("é.ngc", "program.ngc"), ("../../../etc/passwd", "passwd"), (".bashrc", "bashrc"),
     ("a b.ngc", "a_b.ngc"), (None, "program.ngc"), ("..", "program.ngc"), ("C:\\cam\\part 1.nc", "part_1.nc"),
-    ("x" * 100 + ".ngc", "x" * 60 + ".ngc"),
+    ("x" * 100 + ".ngc", "x" * 60 + ".ngc"), ("é." + "a" * 62, "m." + "a" * 62),
 ])
 def test_upload_labels_keep_a_name_and_the_extension(filename, label):
     from modpkm_cnc.service.app import _safe_name

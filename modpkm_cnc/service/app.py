@@ -262,7 +262,7 @@ def _safe_name(filename: str | None) -> str:
     """A label from an upload's file name: its last component, reduced to harmless characters."""
     base = re.sub(r"[^A-Za-z0-9_.-]", "_", re.split(r"[/\\]", filename or "")[-1])[-64:]
     stem, suffix = Path(base).stem.strip(".-_"), Path(base).suffix  # "é.ngc" is "program.ngc", not "ngc"
-    return f"{stem or 'program'}{suffix if stem or suffix else '.ngc'}"
+    return f"{stem or 'program'}{suffix if stem or suffix else '.ngc'}"[-64:].lstrip(".-_") or "program.ngc"
 
 
 _FORM_FIELDS = ("program", "program_name", "machine", "options")
@@ -283,7 +283,9 @@ async def _read_job(request: Request) -> JobIn:
             return JobIn.model_validate_json(await request.body())
         if ctype in ("multipart/form-data", "application/x-www-form-urlencoded"):
             # A program sent as a text field may be as large as the body (whose limit answers 413).
-            async with request.form(max_files=1, max_fields=4, max_part_size=1 << 40) as form:
+            # one field more than we take, so that an unknown one gets its own answer (not "too many")
+            async with request.form(max_files=1, max_fields=len(_FORM_FIELDS) + 1,
+                                    max_part_size=1 << 40) as form:
                 unknown = sorted(set(form.keys()) - set(_FORM_FIELDS))
                 if unknown:  # as a JSON body's unknown key: not silently dropped
                     raise HTTPException(422, f"unknown form field(s) {unknown}: expected "

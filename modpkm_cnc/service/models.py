@@ -29,12 +29,13 @@ class PostOptionsIn(_In):
     """The options of ``post``; ``None`` means the machine's or the planner's default. Numbers are JSON
     numbers (strict: ``true`` is not 1 Hz, ``"1000"`` is not a number)."""
 
-    servo_rate: float = Field(1000.0, ge=1, le=20_000, strict=True, description="Hz")
+    # null is the default (the validator below): typed so that the schema says null is accepted
+    servo_rate: float | None = Field(1000.0, ge=1, le=20_000, strict=True, description="Hz (null: 1000)")
     path_tolerance: float | None = Field(None, ge=0, le=100, strict=True, description="blend tolerance, mm")
     orientation_tolerance: float | None = Field(None, ge=0, le=90, strict=True,
                                                   description="blend tolerance, deg")
-    feed_override: float = Field(1.0, ge=0.001, le=10, strict=True,
-                                 description="factor on programmed feeds")
+    feed_override: float | None = Field(1.0, ge=0.001, le=10, strict=True,
+                                        description="factor on programmed feeds (null: 1)")
     origin: list[Coordinate] | None = Field(None, min_length=3, max_length=3,
                                             description="program zero X Y Z in the machine frame, mm")
     margin: float | None = Field(None, ge=0, lt=0.5, strict=True,
