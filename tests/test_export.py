@@ -3,6 +3,7 @@ kinematics stays within the tolerance of the commanded path and keeps the timing
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -151,7 +152,9 @@ def test_the_claimed_deviation_bounds_every_segment_densely_checked():
     rec5 = load(posted("biglide5", text))
     prog = joint_gcode(rec5, 0.01)
     true = _brute_force_deviation(rec5, prog.keep)
-    assert true <= prog.deviation <= 0.01
+    # the file's joint values are rounded to 1e-5 mm: the bound holds for the chords as written too
+    written = _brute_force_deviation(dataclasses.replace(rec5, q=np.round(rec5.q, 5)), prog.keep)
+    assert max(true, written) <= prog.deviation <= 0.01
     assert "stays within 0.01 mm" in prog.text.splitlines()[2]
 
 

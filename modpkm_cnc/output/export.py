@@ -236,7 +236,13 @@ def joint_gcode(rec: Recording, tolerance: float | None = None) -> JointProgram:
     runs = rebuild_runs(rec)
     poses, loc, pmap = tool_poses(rec, runs)
     lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
-    keep, deviation = select_points(rec, poses, pmap, tol, errors=loc.error[:, lin])
+    # The file holds the joint values to 1e-5 mm (%.5f): the tip moves by up to the tip Jacobian's norm
+    # times that rounding, which the bound takes in (and the selection keeps room for).
+    jac = mach.jacobian(poses[:: max(1, len(poses) // 20_000)], at="tip")[:, lin, :]
+    rounding = 1.1 * float(np.linalg.norm(jac, ord=2, axis=(1, 2)).max(initial=0.0)) * 0.5e-5 * np.sqrt(nj)
+    keep, deviation = select_points(rec, poses, pmap, max(tol - rounding, 0.5 * tol),
+                                    errors=loc.error[:, lin])
+    deviation += rounding
     moves = len(tool_move_spans(rec))
     return JointProgram(keep, _gcode_text(rec, keep, tol, deviation, moves), deviation, tol)
 

@@ -123,7 +123,7 @@ def load(path: str | os.PathLike) -> Recording:
         first_index=np.array([b.first_index for b in batches]), count=np.array([len(b.t) for b in batches]),
         t=cat("t"), q=cat("q"), qd=cat("qd"), qdd=cat("qdd"), job=job, summary=meta.get(SUMMARY_METADATA, {}),
         machine=machine, machine_file=tomls[0][0], program_name=programs[0][0],
-        program=programs[0][1].decode("utf-8", errors="replace"),  # as post read and attached it
+        program=programs[0][1].decode("utf-8", errors="replace"),  # to show; its moves are the bytes' (ASCII)
         subroutines={Path(k).name: v for k, (media, v) in attachments.items() if media == SUBROUTINE_MEDIA},
     )
 
