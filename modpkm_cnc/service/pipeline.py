@@ -148,8 +148,8 @@ def iter_samples(path: os.PathLike, start: int, servo_rate: float) -> Iterator[B
             skip = max(0, start - batch.first_index)
             yield batch.first_index + skip, batch.t[skip:], batch.q[skip:]
 
-    # A batch starts at most one batch length (<= 10 000 samples) before ``start``.
-    seek = (start - 10_000) / servo_rate if start > 10_000 and servo_rate > 0 else None
+    # iter_joint_batches looks back for the batch that holds ``start`` itself
+    seek = start / servo_rate if start > 0 and servo_rate > 0 else None
     blocks = from_time(seek)
     first = next(blocks, None)
     if seek is not None and (first is None or first[0] > start):
