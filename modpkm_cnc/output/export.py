@@ -25,7 +25,16 @@ import numpy as np
 
 from modpkm_cnc.errors import ModpkmError
 from modpkm_cnc.output.mcap_writer import output_target, temporary_beside
-from modpkm_cnc.output.verify import PathMap, Recording, load, rebuild_runs, tool_poses
+from modpkm_cnc.output.verify import (
+    PathMap,
+    Recording,
+    joint_line_fit,
+    linear_columns,
+    load,
+    rebuild_runs,
+    tool_move_samples,
+    tool_poses,
+)
 
 JOINT_LETTERS = ("X", "Y", "Z", "A", "B", "C")
 CHECKS = 16  # intervals of u a joint-space segment is checked at by forward kinematics
@@ -82,7 +91,7 @@ def _chord_errors(rec: Recording, poses: np.ndarray, pmap: PathMap, i: np.ndarra
     X Y Z columns)) of the FK of q_i + u (q_j - q_i) per segment (i, j), each seeded by the pose of the
     nearest sample in time."""
     mach = rec.machine
-    lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
+    lin = linear_columns(mach.axes)
     tip, err = np.zeros((2, i.size, u.size, len(lin)))
     per = max(1, chunk // max(u.size, 1))  # segments per FK and locate call: bounded memory
     for a in range(0, i.size, per):
@@ -116,7 +125,7 @@ def segment_deviation(rec: Recording, poses: np.ndarray, pmap: PathMap, i: np.nd
     out = np.zeros(i.size)
     if not i.size:
         return out
-    lin = [c for c, a in enumerate(rec.machine.axes) if a in "XYZ"]
+    lin = linear_columns(rec.machine.axes)
     tip, e = _chord_errors(rec, poses, pmap, i, j, np.arange(1, checks) / checks)
     if ends is None:
         ei, ej = (pmap.locate(poses[k]).error[:, lin] for k in (i, j))
@@ -138,7 +147,7 @@ def sample_deviation(rec: Recording, poses: np.ndarray, i: np.ndarray, j: np.nda
     projection onto the segment): catches a segment that cuts off a reversal the check points cannot
     see."""
     mach = rec.machine
-    lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
+    lin = linear_columns(mach.axes)
     out = np.zeros(i.size)
     inside = np.maximum(j - i - 1, 0)
     if not inside.sum():
@@ -160,14 +169,11 @@ def tool_move_spans(rec: Recording) -> np.ndarray:
     them) that hold at least two samples, all on one straight joint-space line (within 1e-6 mm): one G1
     between the first and the last reproduces them exactly."""
     spans = []
-    for t0, t1, _line in rec.summary.get("tool_moves", ()):
-        k = np.flatnonzero((rec.t > float(t0)) & (rec.t < float(t1)))
+    for k, *_ in tool_move_samples(rec):
         if k.size < 2 or np.any(np.diff(k) != 1):
             continue
-        seg = rec.q[k]
-        q0, d = seg[0], seg[-1] - seg[0]
-        u = (seg - q0) @ d / max(float(d @ d), 1e-300)
-        if float(np.max(np.linalg.norm(seg - q0 - u[:, None] * d, axis=1))) <= 1e-6:
+        q0, q1 = rec.q[k[0]], rec.q[k[-1]]
+        if joint_line_fit(rec.q[k], q0, q1 - q0)[1] <= 1e-6:
             spans.append((int(k[0]), int(k[-1])))
     return np.array(spans, dtype=int).reshape(-1, 2)
 
@@ -235,7 +241,7 @@ def joint_gcode(rec: Recording, tolerance: float | None = None) -> JointProgram:
         raise ModpkmError(f"tolerance must be a positive number of mm, not {tolerance!r}")
     runs = rebuild_runs(rec)
     poses, loc, pmap = tool_poses(rec, runs)
-    lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
+    lin = linear_columns(mach.axes)
     # The file holds the joint values to 1e-5 mm (%.5f): the tip moves by up to the tip Jacobian's norm
     # times that rounding, which the bound takes in (and the selection keeps room for).
     jac = mach.jacobian(poses[:: max(1, len(poses) // 20_000)], at="tip")[:, lin, :]
@@ -346,10 +352,9 @@ def replay_gcode(rec: Recording, text: str, name: str = "<joint program>", check
     # Segments inside a recorded tool-length move (both ends in its interval, by time).
     tool = np.zeros(max(len(q) - 1, 0), dtype=bool)
     joint_dev = 0.0
-    for t0, t1, _line in rec.summary.get("tool_moves", ()):
-        inside = (at >= float(t0) - 1e-6) & (at <= float(t1) + 1e-6)
+    for k, t0, t1, _line in tool_move_samples(rec):
+        inside = (at >= t0 - 1e-6) & (at <= t1 + 1e-6)
         tool |= inside[:-1] & inside[1:]
-        k = np.flatnonzero((rec.t > float(t0)) & (rec.t < float(t1)))
         p = np.clip(np.searchsorted(at, rec.t[k], side="right") - 1, 0, max(len(q) - 2, 0))
         if k.size and len(q) > 1:
             a, d = q[p], q[p + 1] - q[p]
@@ -361,7 +366,7 @@ def replay_gcode(rec: Recording, text: str, name: str = "<joint program>", check
     near = np.clip(np.searchsorted(rec.t, at), 0, rec.t.size - 1).astype(float)
     seg = np.flatnonzero(~tool)
     u = np.linspace(0.0, 1.0, checks + 1)
-    lin = [c for c, a in enumerate(mach.axes) if a in "XYZ"]
+    lin = linear_columns(mach.axes)
     dev = 0.0
     per = max(1, chunk // u.size)
     for c in range(0, seg.size, per):

@@ -198,7 +198,7 @@ class PathMap:
             return out
         x = run.evaluate(s) if order else out
         shift = _tool_axis(x, self.axes, derivative=run.evaluate(s, 1) if order else None)
-        cols = [c for c, a in enumerate(self.axes) if a in "XYZ"]
+        cols = linear_columns(self.axes)
         out[:, cols] += off * shift[:, ["XYZ".index(self.axes[c]) for c in cols]]
         return out
 
@@ -511,7 +511,7 @@ def _conditioning_checks(rec: Recording, poses: np.ndarray, chunk: int = 100_000
 
 def _path_checks(rec: Recording, poses: np.ndarray, loc: Located, pmap: PathMap) -> list[Check]:
     mach = rec.machine
-    lin = [i for i, a in enumerate(mach.axes) if a in "XYZ"]
+    lin = linear_columns(mach.axes)
     rot = [i for i, a in enumerate(mach.axes) if a in _ROTARY]
     tool_move = _tool_move_mask(rec)  # not on the path by design: checked as joint lines instead
     # a program that never moves has no path: the stream holds the program zero throughout
@@ -633,7 +633,7 @@ def tip_steps(poses: np.ndarray, loc: Located, pmap: PathMap) -> np.ndarray:
     below the machine file's (G43 along the tool axis u): between two samples of one run its step is
     that of the forward kinematics less off·Δu; other steps (tool moves) are the forward kinematics'."""
     axes = pmap.axes
-    lin = [c for c, a in enumerate(axes) if a in "XYZ"]
+    lin = linear_columns(axes)
     step = np.diff(poses[:, lin], axis=0)
     if pmap.runs:
         run = loc.run
@@ -645,11 +645,30 @@ def tip_steps(poses: np.ndarray, loc: Located, pmap: PathMap) -> np.ndarray:
     return step
 
 
+def linear_columns(axes: tuple[str, ...]) -> list[int]:
+    """Indices of the X, Y, Z columns of poses over ``axes``."""
+    return [c for c, a in enumerate(axes) if a in "XYZ"]
+
+
+def tool_move_samples(rec: Recording) -> Iterator[tuple[np.ndarray, float, float, int]]:
+    """(sample indices strictly inside, t0, t1, line) of each tool-length move in the summary's
+    ``tool_moves`` (post's synchronised joint line between two runs)."""
+    for t0, t1, line in rec.summary.get("tool_moves", ()):
+        yield np.flatnonzero((rec.t > float(t0)) & (rec.t < float(t1))), float(t0), float(t1), int(line)
+
+
+def joint_line_fit(q: np.ndarray, q0: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, float]:
+    """Where the rows of ``q`` project on the joint line q0 + u·d (u, (n,)) and their largest distance
+    from it (mm)."""
+    u = (q - q0) @ d / max(float(d @ d), 1e-300)
+    return u, float(np.max(np.linalg.norm(q - q0 - u[:, None] * d, axis=1), initial=0.0))
+
+
 def _tool_move_mask(rec: Recording) -> np.ndarray:
-    """Samples inside a recorded tool-length move (post's synchronised joint line between two runs)."""
+    """Samples inside a recorded tool-length move."""
     mask = np.zeros(rec.t.size, dtype=bool)
-    for t0, t1, _line in rec.summary.get("tool_moves", ()):
-        mask |= (rec.t > float(t0)) & (rec.t < float(t1))
+    for inside, *_ in tool_move_samples(rec):
+        mask[inside] = True
     return mask
 
 
@@ -717,8 +736,7 @@ def _tool_move_check(rec: Recording, pmap: PathMap, reached: list[tuple[int, int
     gone along once."""
     name = "tool-length moves are joint lines between rests"
     worst, where, moves = 0.0, "", rec.summary.get("tool_moves", ())
-    for t0, t1, line in moves:
-        inside = np.flatnonzero((rec.t > float(t0)) & (rec.t < float(t1)))
+    for inside, t0, t1, line in tool_move_samples(rec):
         if not inside.size:
             continue
         a, b = int(inside[0]), int(inside[-1])
@@ -732,9 +750,8 @@ def _tool_move_check(rec: Recording, pmap: PathMap, reached: list[tuple[int, int
         q0, q1 = (rec.machine.with_tool_length(rec.machine.tool_length + pmap.offsets[j]).inverse(
             pmap.runs[j].evaluate(np.array([s_at])) + pmap.origin, check=False)[0]
             for j, s_at in ((i, pmap.runs[i].length), (i + 1, 0.0)))  # the rests at both ends
-        seg, d = rec.q[inside], q1 - q0
-        u = (seg - q0) @ d / max(float(d @ d), 1e-300)
-        off = float(np.max(np.linalg.norm(seg - q0 - u[:, None] * d, axis=1)))
+        d = q1 - q0
+        u, off = joint_line_fit(rec.q[inside], q0, d)
         length = float(np.linalg.norm(d))  # gone along once, from one rest to the other
         off = max(off, float(np.max(-np.diff(u), initial=0.0)) * length,
                   float(max(-u.min(), u.max() - 1.0, 0.0)) * length)
@@ -817,7 +834,7 @@ class Replayed:
         out = self.poses.copy()
         if np.any(off != 0.0):
             axes = self.rec.machine.axes
-            lin = [c for c, a in enumerate(axes) if a in "XYZ"]
+            lin = linear_columns(axes)
             u = _tool_axis(self.poses, axes)[:, ["XYZ".index(axes[c]) for c in lin]]
             out[:, lin] -= off[:, None] * u
         return out
